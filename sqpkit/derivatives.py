@@ -1,0 +1,308 @@
+"""Counted, cached evaluation of the objective, the constraints and their derivatives.
+
+Derivatives are a user callable, ``True`` (objective only: ``fun`` returns ``(f, g)``), or
+finite differences: ``'2-point'`` (forward, the paper's eq. 25) or ``'3-point'`` (central).
+Every finite-difference point stays inside the bounds: a step that would leave the box is taken
+the other way (one-sided three-point formula for '3-point'), as user functions may be undefined
+outside it.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any, Callable
+
+import numpy as np
+import scipy.sparse as sp
+
+from .exceptions import ProblemDefinitionError, UserFunctionError
+from .problem import Problem
+
+__all__ = ["Evaluator", "fd_jacobian"]
+
+EPS = np.finfo(float).eps
+#: Relative steps: sqrt(eps) for forward and eps**(1/3) for central differences, the choices that
+#: balance truncation and rounding error (Nocedal & Wright 2006, eqs. 8.6 and 8.9).
+REL_STEP = {"2-point": EPS**0.5, "3-point": EPS ** (1.0 / 3.0)}
+
+
+def fd_jacobian(
+    fun: Callable[[np.ndarray], np.ndarray],
+    x: np.ndarray,
+    f0: np.ndarray,
+    method: str,
+    lb: np.ndarray,
+    ub: np.ndarray,
+    rel_step: float | None = None,
+) -> np.ndarray:
+    """Finite-difference Jacobian of a vector function, evaluated only inside ``[lb, ub]``.
+
+    Parameters
+    ----------
+    fun : callable
+        ``fun(x) -> ndarray (m,)``.
+    x : ndarray, shape (n,)
+        Point, inside the bounds.
+    f0 : ndarray, shape (m,)
+        ``fun(x)``, already known.
+    method : {'2-point', '3-point'}
+    lb, ub : ndarray, shape (n,)
+        Bounds that every evaluation point respects.
+    rel_step : float, optional
+        Relative step; defaults to :data:`REL_STEP`.
+
+    Returns
+    -------
+    ndarray, shape (m, n)
+    """
+    n = x.size
+    J = np.empty((f0.size, n))
+    rel = REL_STEP[method] if rel_step is None else rel_step
+    xt = x.copy()
+    for j in range(n):
+        h = rel * max(1.0, abs(x[j]))
+        room_up = ub[j] - x[j]
+        room_dn = x[j] - lb[j]
+        if method == "3-point" and room_up >= h and room_dn >= h:
+            xt[j] = x[j] + h
+            fp = fun(xt)
+            xt[j] = x[j] - h
+            fm = fun(xt)
+            J[:, j] = (fp - fm) / (2.0 * h)
+        elif method == "3-point" and max(room_up, room_dn) >= 2.0 * h:
+            s = h if room_up >= 2.0 * h else -h  # one-sided three-point formula
+            xt[j] = x[j] + s
+            f1 = fun(xt)
+            xt[j] = x[j] + 2.0 * s
+            f2 = fun(xt)
+            J[:, j] = (-3.0 * f0 + 4.0 * f1 - f2) / (2.0 * s)
+        else:
+            if room_up >= h:
+                s = h
+            elif room_dn >= h:
+                s = -h
+            else:  # box narrower than the step: use the larger room
+                s = room_up if room_up >= room_dn else -room_dn
+                if s == 0.0:
+                    J[:, j] = 0.0
+                    continue
+            xt[j] = x[j] + s
+            J[:, j] = (fun(xt) - f0) / s
+        xt[j] = x[j]
+    return J
+
+
+class Evaluator:
+    """Evaluates a :class:`Problem` with counting, caching at the last point, and shape checks.
+
+    The constraint blocks are stacked into ``c(x)`` with bounds ``cl <= c(x) <= cu``; sizes are
+    probed at ``x0`` (that evaluation is counted and cached).
+    """
+
+    def __init__(self, problem: Problem, x0: np.ndarray, rel_step: float | None = None):
+        self.problem = problem
+        self.n = problem.n
+        self.lb, self.ub = problem.lb, problem.ub
+        self.rel_step = rel_step
+        self.nfev = self.njev = self.nhev = self.ncev = self.ncjev = 0
+        self.time = 0.0
+        self._fx: np.ndarray | None = None
+        self._f = 0.0
+        self._g: np.ndarray | None = None
+        self._gx: np.ndarray | None = None
+        self._cx: np.ndarray | None = None
+        self._c: np.ndarray = np.zeros(0)
+        self._Jx: np.ndarray | None = None
+        self._J: np.ndarray = np.zeros((0, self.n))
+        # probe the blocks' sizes at x0
+        sizes, los, ups = [], [], []
+        vals = []
+        for b in problem.blocks:
+            v = self._call_block(b, x0)
+            sizes.append(v.size)
+            vals.append(v)
+            for bound, name, store in ((b.lo, "lb", los), (b.up, "ub", ups)):
+                arr = np.asarray(bound, dtype=float)
+                try:
+                    store.append(np.broadcast_to(arr, (v.size,)).astype(float))
+                except ValueError:
+                    raise ProblemDefinitionError(
+                        f"{b.name}: {name} has shape {arr.shape} but the constraint returns "
+                        f"{v.size} values; give a scalar or an array of length {v.size}."
+                    ) from None
+        self.sizes = sizes
+        self.slices = []
+        start = 0
+        for s in sizes:
+            self.slices.append(slice(start, start + s))
+            start += s
+        self.m = start
+        self.cl = np.concatenate(los) if los else np.zeros(0)
+        self.cu = np.concatenate(ups) if ups else np.zeros(0)
+        bad = np.flatnonzero(self.cl > self.cu)
+        if bad.size:
+            raise ProblemDefinitionError(
+                f"constraint bounds: lb > ub at stacked row {int(bad[0])}; fix the block's lb/ub."
+            )
+        self.eq = self.cl == self.cu
+        self._cx = x0.copy()
+        self._c = np.concatenate(vals) if vals else np.zeros(0)
+        self.ncev += 1
+        self.linear_rows = np.concatenate(
+            [np.full(s, b.linear is not None) for s, b in zip(sizes, problem.blocks)]
+        ) if sizes else np.zeros(0, bool)
+
+    # -- raw calls with error wrapping ------------------------------------------------------
+    def _user(self, which: str, fn: Callable[..., Any], x: np.ndarray, *args: Any) -> Any:
+        t0 = time.perf_counter()
+        try:
+            return fn(x.copy(), *args)
+        except (KeyboardInterrupt, SystemExit, StopIteration):
+            raise
+        except Exception as err:  # noqa: BLE001 - re-raised with context
+            raise UserFunctionError(which, x, err) from err
+        finally:
+            self.time += time.perf_counter() - t0
+
+    def _call_block(self, b: Any, x: np.ndarray) -> np.ndarray:
+        v = np.atleast_1d(np.asarray(self._user(f"{b.name}.fun", b.fun, x, *b.args), dtype=float))
+        if v.ndim != 1:
+            raise ProblemDefinitionError(
+                f"{b.name}.fun returned an array of shape {v.shape}; it must return a 1-D array."
+            )
+        return v
+
+    # -- objective ---------------------------------------------------------------------------
+    def _eval_fun(self, x: np.ndarray) -> None:
+        p = self.problem
+        out = self._user("fun", p.fun, x, *p.args)
+        self.nfev += 1
+        if p.jac is True:
+            try:
+                f, g = out
+            except (TypeError, ValueError):
+                raise ProblemDefinitionError(
+                    "jac=True means fun returns (f, grad); it returned something else."
+                ) from None
+            self._g = self._check_grad(g, "fun (gradient part)")
+            self._gx = x.copy()
+            self.njev += 1
+        else:
+            f = out
+        try:
+            self._f = float(np.asarray(f).item())
+        except (TypeError, ValueError):
+            raise ProblemDefinitionError(
+                f"fun must return a scalar; it returned shape {np.shape(f)}."
+            ) from None
+        self._fx = x.copy()
+
+    def _check_grad(self, g: Any, which: str) -> np.ndarray:
+        g = np.asarray(g, dtype=float).reshape(-1) if np.size(g) == self.n else np.asarray(g)
+        if g.shape != (self.n,):
+            raise ProblemDefinitionError(
+                f"{which} returned shape {np.shape(g)}; the gradient must have shape ({self.n},)."
+            )
+        return g
+
+    def f(self, x: np.ndarray) -> float:
+        """Objective value (cached at the last point)."""
+        if self._fx is None or not np.array_equal(x, self._fx):
+            self._eval_fun(x)
+        return self._f
+
+    def grad(self, x: np.ndarray) -> np.ndarray:
+        """Objective gradient, shape (n,)."""
+        if self._gx is not None and np.array_equal(x, self._gx):
+            return self._g  # type: ignore[return-value]
+        p = self.problem
+        if p.jac is True:
+            self._eval_fun(x)
+        elif callable(p.jac):
+            self._g = self._check_grad(self._user("jac", p.jac, x, *p.args), "jac")
+            self.njev += 1
+        else:
+            f0 = self.f(x)
+
+            def fvec(z: np.ndarray) -> np.ndarray:
+                self.nfev += 1
+                return np.array([float(np.asarray(self._user("fun", p.fun, z, *p.args)).item())])
+
+            self._g = fd_jacobian(fvec, x, np.array([f0]), p.jac, self.lb, self.ub, self.rel_step)[0]
+        self._gx = x.copy()
+        return self._g  # type: ignore[return-value]
+
+    # -- constraints -------------------------------------------------------------------------
+    def cons(self, x: np.ndarray) -> np.ndarray:
+        """Stacked constraint values, shape (m,)."""
+        if self._cx is not None and np.array_equal(x, self._cx):
+            return self._c
+        if self.m:
+            vals = [self._call_block(b, x) for b in self.problem.blocks]
+            for v, s, b in zip(vals, self.sizes, self.problem.blocks):
+                if v.size != s:
+                    raise ProblemDefinitionError(
+                        f"{b.name}.fun returned {v.size} values here but {s} at x0; the number "
+                        "of constraints must not change."
+                    )
+            self._c = np.concatenate(vals)
+        self.ncev += 1
+        self._cx = x.copy()
+        return self._c
+
+    def cjac(self, x: np.ndarray) -> np.ndarray:
+        """Stacked constraint Jacobian, shape (m, n)."""
+        if self._Jx is not None and np.array_equal(x, self._Jx):
+            return self._J
+        J = np.empty((self.m, self.n))
+        c = self.cons(x)
+        for b, sl, s in zip(self.problem.blocks, self.slices, self.sizes):
+            if b.linear is not None:
+                J[sl] = b.linear
+            elif callable(b.jac):
+                Jb = self._user(f"{b.name}.jac", b.jac, x, *b.args)
+                Jb = np.asarray(Jb.toarray() if sp.issparse(Jb) else Jb, dtype=float)
+                if Jb.shape != (s, self.n):
+                    if Jb.size == s * self.n:
+                        Jb = Jb.reshape(s, self.n)
+                    else:
+                        raise ProblemDefinitionError(
+                            f"{b.name}.jac returned shape {Jb.shape}; expected ({s}, {self.n})."
+                        )
+                self.ncjev += 1
+                J[sl] = Jb
+            else:
+
+                def cvec(z: np.ndarray, b: Any = b) -> np.ndarray:
+                    self.ncev += 1
+                    return self._call_block(b, z)
+
+                J[sl] = fd_jacobian(cvec, x, c[sl], b.jac, self.lb, self.ub, self.rel_step)
+        self._J = J
+        self._Jx = x.copy()
+        return J
+
+    # -- Hessian of the Lagrangian -----------------------------------------------------------
+    def hess_lagrangian(self, x: np.ndarray, lam: np.ndarray) -> np.ndarray:
+        """``hess f(x) - sum_i lam_i hess c_i(x)``, shape (n, n) (sqpkit's sign convention)."""
+        p = self.problem
+        H = self._as_matrix(self._user("hess", p.hess, x, *p.args), "hess")  # type: ignore[arg-type]
+        for b, sl in zip(p.blocks, self.slices):
+            if b.linear is None and b.hess is not None:
+                v = -lam[sl]
+                if np.any(v):
+                    H = H + self._as_matrix(
+                        self._user(f"{b.name}.hess", b.hess, x, v), f"{b.name}.hess"
+                    )
+        self.nhev += 1
+        return 0.5 * (H + H.T)
+
+    def _as_matrix(self, H: Any, which: str) -> np.ndarray:
+        if sp.issparse(H):
+            H = H.toarray()
+        H = np.asarray(H, dtype=float)
+        if H.shape != (self.n, self.n):
+            raise ProblemDefinitionError(
+                f"{which} returned shape {H.shape}; expected ({self.n}, {self.n})."
+            )
+        return H

@@ -1,0 +1,88 @@
+"""Armijo backtracking on the merit function, with a second-order correction.
+
+The full step is tried first; if the merit does not decrease enough, a second-order correction
+(N&W Algorithm 18.3, the SOC step solving the QP with the constraints re-linearised at
+``x + d``) is tried once, which avoids the Maratos effect; then the step is shortened by
+safeguarded quadratic interpolation.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+__all__ = ["LineSearchResult", "armijo_backtracking"]
+
+#: Sufficient-decrease constant of the Armijo condition (N&W section 3.1: c1 = 1e-4).
+ARMIJO_C1 = 1e-4
+#: Safeguards on the interpolated step: alpha_new in [TAU_MIN, TAU_MAX] * alpha (N&W section 3.5).
+TAU_MIN = 0.1
+TAU_MAX = 0.5
+
+
+@dataclass
+class LineSearchResult:
+    ok: bool
+    alpha: float
+    x: np.ndarray
+    merit: float
+    trials: int
+    soc: bool = False
+    nonfinite: int = 0
+
+
+def armijo_backtracking(
+    merit: Callable[[np.ndarray], float],
+    x: np.ndarray,
+    d: np.ndarray,
+    phi0: float,
+    dphi: float,
+    alpha_min: float = 1e-10,
+    c1: float = ARMIJO_C1,
+    soc: Callable[[], np.ndarray | None] | None = None,
+    max_trials: int = 60,
+) -> LineSearchResult:
+    """Find ``alpha`` with ``merit(x + alpha d) <= phi0 + c1 alpha dphi``.
+
+    Parameters
+    ----------
+    merit : callable
+        ``merit(x) -> float``, ``inf`` where the functions are not finite.
+    x, d : ndarray
+        Current point and search direction.
+    phi0, dphi : float
+        Merit at ``x`` and its directional derivative along ``d`` (must be < 0).
+    alpha_min : float
+        Smallest step tried before giving up.
+    soc : callable, optional
+        Returns a corrected full step ``p`` (to replace ``d`` at ``alpha = 1``) or None.
+    """
+    alpha = 1.0
+    trials = 0
+    nonfinite = 0
+    while alpha >= alpha_min and trials < max_trials:
+        xt = x + alpha * d
+        phi = merit(xt)
+        trials += 1
+        if phi <= phi0 + c1 * alpha * dphi:
+            return LineSearchResult(True, alpha, xt, phi, trials, nonfinite=nonfinite)
+        if not np.isfinite(phi):
+            nonfinite += 1
+            alpha *= TAU_MIN
+            continue
+        if trials == 1 and soc is not None:
+            p = soc()
+            if p is not None:
+                xs = x + p
+                phis = merit(xs)
+                trials += 1
+                if phis <= phi0 + c1 * dphi:
+                    return LineSearchResult(True, 1.0, xs, phis, trials, soc=True,
+                                            nonfinite=nonfinite)
+        # minimiser of the quadratic through phi0, dphi and phi(alpha), safeguarded
+        denom = 2.0 * (phi - phi0 - dphi * alpha)
+        a_new = -dphi * alpha * alpha / denom if denom > 0 else TAU_MAX * alpha
+        alpha = min(max(a_new, TAU_MIN * alpha), TAU_MAX * alpha)
+    return LineSearchResult(False, alpha, x, phi0, trials, nonfinite=nonfinite)

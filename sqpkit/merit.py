@@ -1,0 +1,70 @@
+"""The l1 merit function ``phi(x; mu) = f(x) + mu * ||violation(x)||_1`` and its penalty update.
+
+References: Nocedal & Wright (2006), section 18.3 (eq. 18.27 merit, eq. 18.29 directional
+derivative, eq. 18.36 penalty rule).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["l1_violation", "L1Merit"]
+
+#: rho in N&W eq. (18.36): the penalty makes the model reduction at least this fraction of mu*v.
+PENALTY_RHO = 0.5
+#: Factor by which the penalty exceeds the smallest value the rules require.
+PENALTY_MARGIN = 1.5
+
+
+def l1_violation(c: np.ndarray, cl: np.ndarray, cu: np.ndarray) -> float:
+    """``sum_i max(0, cl_i - c_i, c_i - cu_i)``."""
+    if c.size == 0:
+        return 0.0
+    return float(np.sum(np.maximum(np.maximum(cl - c, c - cu), 0.0)))
+
+
+class L1Merit:
+    """l1 exact penalty merit function with a non-decreasing penalty parameter.
+
+    Parameters
+    ----------
+    penalty : float
+        Initial penalty ``mu`` (> 0).
+    """
+
+    def __init__(self, penalty: float = 1.0):
+        self.mu = float(penalty)
+
+    def value(self, f: float, v: float) -> float:
+        """``f + mu * v``; ``inf`` when either is not finite."""
+        val = f + self.mu * v
+        return val if np.isfinite(val) else np.inf
+
+    def update(
+        self,
+        g: np.ndarray,
+        d: np.ndarray,
+        B: np.ndarray,
+        v: float,
+        lin_v: float,
+        lam: np.ndarray,
+    ) -> float:
+        """Raise ``mu`` so that ``d`` is a descent direction of the merit function.
+
+        ``mu`` must exceed the largest multiplier (exactness of the l1 penalty, N&W Theorem 17.3)
+        and satisfy N&W eq. (18.36) with the predicted violation decrease ``v - lin_v``.
+        """
+        need = float(np.max(np.abs(lam), initial=0.0))
+        dv = v - lin_v
+        if dv > 0.0:
+            dBd = float(d @ B @ d)
+            sigma = 1.0 if dBd > 0.0 else 0.0
+            need = max(need, (float(g @ d) + 0.5 * sigma * dBd) / ((1.0 - PENALTY_RHO) * dv))
+        if self.mu < need:
+            self.mu = PENALTY_MARGIN * need
+        return self.mu
+
+    def directional_derivative(self, g: np.ndarray, d: np.ndarray, v: float, lin_v: float) -> float:
+        """Directional derivative of the merit along ``d`` (N&W eq. 18.29; ``lin_v`` is the
+        l1 violation of the linearised constraints after the step, 0 for a consistent QP)."""
+        return float(g @ d) - self.mu * (v - lin_v)

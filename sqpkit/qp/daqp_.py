@@ -1,0 +1,61 @@
+"""DAQP called directly (no qpsolvers layer): two-sided rows are DAQP's native form.
+
+DAQP (Arnström, Bemporad, Axehill 2022) is a dual active-set solver for dense QPs: exact
+active sets, which the SQP's multiplier estimates and warm starts benefit from. Its convention is
+``H x + f + A^T lam_d = 0`` with ``lam_d < 0`` at an active lower side, so sqpkit's multipliers are
+``-lam_d``; simple bounds come first in DAQP's bound vectors.
+"""
+
+from __future__ import annotations
+
+import time
+from ctypes import c_int
+from typing import Any
+
+import daqp
+import numpy as np
+
+from .base import QPAnswer, QPBackend, QPData
+
+__all__ = ["DaqpBackend"]
+
+#: DAQP treats |bounds| >= 1e30 as absent.
+DAQP_INF = 1e30
+#: DAQP's sense flag of an equality row.
+SENSE_EQUALITY = 5
+
+
+class DaqpBackend(QPBackend):
+    """Direct DAQP backend; warm-started from the previous multipliers' active set."""
+
+    name = "daqp"
+    warm_start = True
+
+    def __init__(self, options: dict[str, Any] | None = None):
+        super().__init__(options)
+
+    def solve(self, qp: QPData, x0=None, lam0=None, z0=None) -> QPAnswer:  # type: ignore[override]
+        n, m = qp.n, qp.m
+        bu = np.minimum(np.concatenate([qp.ub, qp.u]), DAQP_INF)
+        bl = np.maximum(np.concatenate([qp.lb, qp.l]), -DAQP_INF)
+        sense = np.zeros(n + m, dtype=c_int)
+        sense[n:][qp.l == qp.u] = SENSE_EQUALITY
+        kwargs = dict(self.options)
+        if lam0 is not None and z0 is not None and lam0.shape == (m,) and z0.shape == (n,):
+            kwargs["dual_start"] = -np.concatenate([z0, lam0])
+        t0 = time.perf_counter()
+        try:
+            x, _, exitflag, info = daqp.solve(
+                np.ascontiguousarray(qp.P), qp.q, np.ascontiguousarray(qp.C), bu, bl, sense,
+                **kwargs,
+            )
+        except Exception as err:  # noqa: BLE001 - a backend failure is a status, not a crash
+            return QPAnswer(False, backend=self.name, solve_time=time.perf_counter() - t0,
+                            extras={"error": f"{type(err).__name__}: {err}"})
+        dt = time.perf_counter() - t0
+        if exitflag <= 0:
+            return QPAnswer(False, backend=self.name, solve_time=dt, extras={"exitflag": exitflag})
+        lam_d = -np.asarray(info["lam"], dtype=float)
+        return QPAnswer(True, x=np.asarray(x, dtype=float), lam=lam_d[n:], z=lam_d[:n],
+                        backend=self.name, solve_time=dt,
+                        extras={"iterations": info.get("iterations")})

@@ -1,0 +1,137 @@
+"""Every QP solver that qpsolvers finds installed, as a sqpkit backend of the same name.
+
+Conversion at the boundary: sqpkit's two-sided rows ``l <= C x <= u`` become qpsolvers'
+``A x = b`` (rows with ``l == u``) and ``G x <= h`` (one row per finite side); qpsolvers'
+multipliers (``P x + q + G^T z + A^T y + z_box = 0``) become sqpkit's (``P x + q = C^T lam + z``).
+
+Tolerances: the values in :data:`DEFAULT_OPTIONS` are sqpkit's named defaults, applied where a
+backend's own default is too loose for SQP steps; ``SQP(qp_options={...})`` overrides any of them
+and is passed to the backend unchanged.
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+
+from .base import QPAnswer, QPBackend, QPData
+
+__all__ = ["QpsolversBackend", "DEFAULT_OPTIONS", "available"]
+
+#: sqpkit's default options per backend (keyword arguments passed through qpsolvers).
+DEFAULT_OPTIONS: dict[str, dict[str, Any]] = {
+    # operator splitting: its default 1e-3 tolerances are far too loose for SQP steps
+    "osqp": {"eps_abs": 1e-9, "eps_rel": 1e-9, "polishing": True, "max_iter": 50_000},
+    # proxqp's defaults return inaccurate answers without its duality-gap check
+    "proxqp": {
+        "eps_abs": 1e-9,
+        "eps_rel": 0.0,
+        "check_duality_gap": True,
+        "eps_duality_gap_abs": 1e-9,
+        "eps_duality_gap_rel": 0.0,
+    },
+    "qpalm": {"eps_abs": 1e-9, "eps_rel": 1e-9, "max_iter": 50_000},
+    "scs": {"eps_abs": 1e-9, "eps_rel": 1e-9, "max_iters": 100_000},
+    "clarabel": {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10},
+    "piqp": {"eps_abs": 1e-10, "eps_rel": 1e-10},
+}
+
+#: Backends that use a primal initial guess (qpsolvers' ``initvals``).
+WARM_STARTED = {"osqp", "proxqp", "qpalm", "highs"}
+
+#: Backends that reject infinite entries in box bounds: finite box sides are passed as rows.
+NEEDS_FINITE_BOX = {"ecos", "cvxopt", "scs"}
+
+
+def available() -> list[str]:
+    """Names of the QP solvers qpsolvers can run here."""
+    import qpsolvers
+
+    return list(qpsolvers.available_solvers)
+
+
+class QpsolversBackend(QPBackend):
+    """Calls ``qpsolvers.solve_problem`` with the solver ``name``."""
+
+    def __init__(self, name: str, options: dict[str, Any] | None = None):
+        import qpsolvers
+
+        self.name = name
+        self.warm_start = name in WARM_STARTED
+        self._sparse = name not in qpsolvers.dense_solvers
+        merged = dict(DEFAULT_OPTIONS.get(name, {}))
+        merged.update(options or {})
+        super().__init__(merged)
+
+    def _mat(self, M: np.ndarray | None) -> Any:
+        if M is None:
+            return None
+        return sp.csc_matrix(M) if self._sparse else M
+
+    def solve(self, qp, x0=None, lam0=None, z0=None) -> QPAnswer:  # type: ignore[override]
+        import qpsolvers
+
+        n, C, l, u = qp.n, qp.C, qp.l, qp.u
+        eq = l == u
+        ie = np.flatnonzero(eq)
+        iu = np.flatnonzero(~eq & np.isfinite(u))
+        il = np.flatnonzero(~eq & np.isfinite(l))
+        G_parts = [C[iu], -C[il]]
+        h_parts = [u[iu], -l[il]]
+        jb_u = jb_l = np.zeros(0, dtype=int)
+        lb: np.ndarray | None = qp.lb
+        ub: np.ndarray | None = qp.ub
+        if self.name in NEEDS_FINITE_BOX:
+            jb_u = np.flatnonzero(np.isfinite(qp.ub))
+            jb_l = np.flatnonzero(np.isfinite(qp.lb))
+            E = np.eye(n)
+            G_parts += [E[jb_u], -E[jb_l]]
+            h_parts += [qp.ub[jb_u], -qp.lb[jb_l]]
+            lb = ub = None
+        elif not (np.any(np.isfinite(qp.lb)) or np.any(np.isfinite(qp.ub))):
+            lb = ub = None
+        G = np.vstack(G_parts)
+        h = np.concatenate(h_parts)
+        if G.shape[0] == 0:
+            G = h = None
+        A = C[ie] if ie.size else None
+        b = l[ie] if ie.size else None
+        problem = qpsolvers.Problem(
+            self._mat(qp.P), qp.q, self._mat(G), h, self._mat(A), b, lb, ub
+        )
+        t0 = time.perf_counter()
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                sol = qpsolvers.solve_problem(
+                    problem, solver=self.name, initvals=x0 if self.warm_start else None,
+                    **self.options,
+                )
+        except Exception as err:  # noqa: BLE001 - a backend failure is a status, not a crash
+            return QPAnswer(False, backend=self.name, solve_time=time.perf_counter() - t0,
+                            extras={"error": f"{type(err).__name__}: {err}"})
+        dt = time.perf_counter() - t0
+        if not sol.found or sol.x is None:
+            return QPAnswer(False, backend=self.name, solve_time=dt)
+        lam = np.zeros(qp.m)
+        if ie.size and sol.y is not None:
+            lam[ie] = -sol.y
+        zg = sol.z if sol.z is not None else np.zeros(0 if G is None else G.shape[0])
+        k = 0
+        for rows, sign in ((iu, -1.0), (il, 1.0)):
+            if zg.size >= k + rows.size:
+                lam[rows] += sign * zg[k:k + rows.size]
+            k += rows.size
+        z = np.zeros(n)
+        if self.name in NEEDS_FINITE_BOX:
+            if zg.size >= k + jb_u.size + jb_l.size:
+                z[jb_u] -= zg[k:k + jb_u.size]
+                z[jb_l] += zg[k + jb_u.size:k + jb_u.size + jb_l.size]
+        elif sol.z_box is not None and lb is not None:
+            z = -np.asarray(sol.z_box, dtype=float)
+        return QPAnswer(True, x=np.asarray(sol.x, dtype=float), lam=lam, z=z,
+                        backend=self.name, solve_time=dt)

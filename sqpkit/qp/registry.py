@@ -1,0 +1,63 @@
+"""The registry of QP backends: name -> factory, filled only with what is installed.
+
+Adding a backend family: write one module with a :class:`~sqpkit.qp.base.QPBackend` subclass and
+add one line to :func:`_discover`.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable
+
+from ..exceptions import BackendNotFoundError
+from .base import QPBackend
+
+__all__ = ["available_backends", "make_backend", "DEFAULT_BACKEND", "FALLBACK_ORDER"]
+
+#: Default QP backend, chosen by measurement on the test catalogue and the DMPC problems
+#: (see README, "Choosing a QP backend").
+DEFAULT_BACKEND = "daqp"
+#: Backends tried, in order, when the chosen one fails or returns an answer that fails the check.
+FALLBACK_ORDER = ("daqp", "clarabel", "proxqp", "piqp", "quadprog", "osqp")
+
+_FACTORIES: dict[str, Callable[..., QPBackend]] = {}
+
+
+def _discover() -> None:
+    from . import qpsolvers_
+
+    for name in qpsolvers_.available():
+        _FACTORIES[name] = lambda options=None, _n=name: qpsolvers_.QpsolversBackend(_n, options)
+    try:
+        from . import daqp_
+
+        _FACTORIES["daqp"] = daqp_.DaqpBackend  # direct, persistent call (fast path)
+    except ImportError:
+        pass
+
+
+def available_backends() -> list[str]:
+    """Names of the QP backends installed here, sorted."""
+    if not _FACTORIES:
+        _discover()
+    return sorted(_FACTORIES)
+
+
+def make_backend(name: Any, options: dict[str, Any] | None = None) -> QPBackend:
+    """Instantiate the backend called ``name`` with backend ``options``.
+
+    Raises
+    ------
+    BackendNotFoundError
+        If ``name`` is not installed; the message lists the installed backends.
+    """
+    if isinstance(name, QPBackend):
+        return name
+    names = available_backends()
+    if not isinstance(name, str) or name not in _FACTORIES:
+        raise BackendNotFoundError(
+            name,
+            names,
+            "Install more with `pip install sqpkit[all]` or `pip install sqpkit[<name>]` "
+            "(extras: quadprog, piqp, highs, qpalm, cvxopt, scs, ecos).",
+        )
+    return _FACTORIES[name](options)

@@ -1,0 +1,178 @@
+"""The SQP's QP subproblem: build, solve, check, fall back, relax.
+
+At an iterate ``x`` with gradient ``g``, constraint values ``c`` and Jacobian ``J``, the step
+``d`` solves (paper eqs. 9-11, two-sided)::
+
+    minimize  g^T d + 1/2 d^T B d   s.t.  cl - c <= J d <= cu - c,   lb - x <= d <= ub - x
+
+When that linearisation is inconsistent (or every backend fails on it), the elastic (l1-relaxed)
+QP is solved instead: each row may be violated by ``t_i >= 0`` at a cost ``rho * t_i``, which is
+always feasible and, for ``rho`` above the multipliers, exact (the SNOPT elastic mode; Gill,
+Murray & Saunders 2005, section 3). ``sum(t)`` is then the l1 violation of the linearisation
+after the step.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .base import QPAnswer, QPBackend, QPData, check_answer
+from .registry import FALLBACK_ORDER, available_backends, make_backend
+
+__all__ = ["QPSubproblemSolver", "SubproblemResult"]
+
+#: Quadratic regularisation of the elastic variables, relative to max(1, max diag B), so that
+#: backends that need a positive definite P accept the elastic QP.
+ELASTIC_REG = 1e-10
+
+
+@dataclass
+class SubproblemResult:
+    """Step and multipliers (sqpkit's convention) of one QP subproblem."""
+
+    ok: bool
+    d: np.ndarray | None = None
+    lam: np.ndarray | None = None
+    z: np.ndarray | None = None
+    backend: str = ""
+    elastic: bool = False
+    #: l1 violation of the linearised constraints after the step (0 unless elastic)
+    lin_violation: float = 0.0
+    time: float = 0.0
+    attempts: list[str] = field(default_factory=list)
+
+
+class QPSubproblemSolver:
+    """Solves SQP subproblems with a chosen backend and checked fallbacks.
+
+    Parameters
+    ----------
+    backend : str or QPBackend
+        The backend to use first.
+    fallback : sequence of str, 'auto' or None
+        Backends tried, in order, when an answer fails the check; 'auto' takes the installed
+        ones of :data:`~sqpkit.qp.registry.FALLBACK_ORDER`; ``None`` or ``()`` disables fallback.
+    options : dict
+        Options of the primary backend (passed unchanged).
+    check_tol : float
+        Relative tolerance of the answer check (primal and dual residual, complementarity).
+    """
+
+    def __init__(
+        self,
+        backend: str | QPBackend,
+        fallback: Sequence[str] | str | None = "auto",
+        options: dict[str, Any] | None = None,
+        check_tol: float = 1e-6,
+    ):
+        self.primary = make_backend(backend, options)
+        if fallback == "auto":
+            names = [b for b in FALLBACK_ORDER if b in available_backends()]
+        elif fallback is None:
+            names = []
+        elif isinstance(fallback, str):
+            names = [fallback]
+        else:
+            names = list(fallback)
+        self.fallbacks = [make_backend(b) for b in names if b != self.primary.name]
+        self.check_tol = check_tol
+
+    def _acceptable(self, qp: QPData, ans: QPAnswer) -> bool:
+        check_answer(qp, ans)
+        if not ans.found:
+            return False
+        tol = self.check_tol
+        xs = max(1.0, float(np.max(np.abs(ans.x))))
+        scale_d = 1.0 + float(np.max(np.abs(qp.q), initial=0.0)) + float(
+            np.max(np.abs(qp.P), initial=0.0)
+        ) * xs
+        mults = max(1.0, float(np.max(np.abs(ans.lam), initial=0.0)),
+                    float(np.max(np.abs(ans.z), initial=0.0)))
+        return (
+            ans.primal_residual <= tol * xs
+            and ans.dual_residual <= tol * scale_d
+            and ans.complementarity <= tol * mults * xs
+        )
+
+    def solve(
+        self,
+        B: np.ndarray,
+        g: np.ndarray,
+        J: np.ndarray,
+        c: np.ndarray,
+        cl: np.ndarray,
+        cu: np.ndarray,
+        dl: np.ndarray,
+        du: np.ndarray,
+        rho: float,
+        warm: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+    ) -> SubproblemResult:
+        """Solve the SQP subproblem; returns the first answer that passes the check."""
+        qp = QPData(P=B, q=g, C=J, l=cl - c, u=cu - c, lb=dl, ub=du)
+        res = SubproblemResult(ok=False)
+        for backend in [self.primary, *self.fallbacks]:
+            out = self._try(backend, qp, warm, res)
+            if out is not None:
+                return out
+            out = self._try_elastic(backend, qp, rho, res)
+            if out is not None:
+                return out
+        return res
+
+    def _try(self, backend: QPBackend, qp: QPData, warm: Any, res: SubproblemResult):
+        x0 = lam0 = z0 = None
+        if warm is not None and backend.warm_start:
+            x0, lam0, z0 = warm
+        ans = backend.solve(qp, x0, lam0, z0)
+        res.time += ans.solve_time
+        if self._acceptable(qp, ans):
+            res.attempts.append(f"{backend.name}: ok")
+            return SubproblemResult(True, ans.x, ans.lam, ans.z, backend.name, False, 0.0,
+                                    res.time, res.attempts)
+        res.attempts.append(f"{backend.name}: {self._why(ans)}")
+        return None
+
+    def _try_elastic(self, backend: QPBackend, qp: QPData, rho: float, res: SubproblemResult):
+        n, m = qp.n, qp.m
+        if m == 0:
+            return None
+        il = np.flatnonzero(np.isfinite(qp.l))
+        iu = np.flatnonzero(np.isfinite(qp.u))
+        E = np.eye(m)
+        C = np.vstack([
+            np.hstack([qp.C[il], E[il]]),
+            np.hstack([qp.C[iu], -E[iu]]),
+        ])
+        l_el = np.concatenate([qp.l[il], np.full(iu.size, -np.inf)])
+        u_el = np.concatenate([np.full(il.size, np.inf), qp.u[iu]])
+        reg = ELASTIC_REG * max(1.0, float(np.max(np.diag(qp.P), initial=0.0)))
+        P = np.zeros((n + m, n + m))
+        P[:n, :n] = qp.P
+        P[n:, n:] = reg * np.eye(m)
+        q = np.concatenate([qp.q, np.full(m, rho)])
+        el = QPData(P=P, q=q, C=C, l=l_el, u=u_el,
+                    lb=np.concatenate([qp.lb, np.zeros(m)]),
+                    ub=np.concatenate([qp.ub, np.full(m, np.inf)]))
+        ans = backend.solve(el)
+        res.time += ans.solve_time
+        if not self._acceptable(el, ans):
+            res.attempts.append(f"{backend.name} (elastic): {self._why(ans)}")
+            return None
+        lam = np.zeros(m)
+        lam[il] += ans.lam[:il.size]
+        lam[iu] += ans.lam[il.size:]
+        t = np.maximum(ans.x[n:], 0.0)
+        res.attempts.append(f"{backend.name} (elastic): ok")
+        return SubproblemResult(True, ans.x[:n], lam, ans.z[:n], backend.name, True,
+                                float(np.sum(t)), res.time, res.attempts)
+
+    @staticmethod
+    def _why(ans: QPAnswer) -> str:
+        if not ans.found:
+            return "no solution" + (f" ({ans.extras['error']})" if "error" in ans.extras else "")
+        return (f"answer failed the check (primal {ans.primal_residual:.1e}, dual "
+                f"{ans.dual_residual:.1e}, complementarity {ans.complementarity:.1e})")

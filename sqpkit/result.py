@@ -1,0 +1,149 @@
+"""Status codes and the result object of an SQP solve.
+
+Sign convention of the multipliers (stated once, used everywhere in sqpkit): the Lagrangian is
+
+    L(x, lam, z) = f(x) - sum_i lam_i c_i(x) - z^T x
+
+so stationarity reads ``grad f(x) = J(x)^T lam + z``. For a row ``c_i(x) >= lo_i`` (scipy's
+``'ineq'``: ``lo = 0``) the multiplier is ``>= 0``; for a row ``c_i(x) <= up_i`` it is ``<= 0``;
+for an equality it has any sign. Bound multipliers ``z`` are ``>= 0`` at an active lower bound and
+``<= 0`` at an active upper bound.
+"""
+
+from __future__ import annotations
+
+import enum
+from collections import Counter
+from typing import Any
+
+import numpy as np
+from scipy.optimize import OptimizeResult
+
+__all__ = ["Status", "SQPResult"]
+
+
+class Status(enum.IntEnum):
+    """How a solve ended. ``Status.X.message`` says what it means and what to try next."""
+
+    SUCCESS = 0
+    MAX_ITER = 1
+    MAX_TIME = 2
+    SMALL_STEP = 3
+    LINESEARCH_FAILED = 4
+    QP_FAILED = 5
+    INFEASIBLE = 6
+    CALLBACK_STOP = 7
+    NUMERICAL_ERROR = 8
+
+    @property
+    def message(self) -> str:
+        return _MESSAGES[self]
+
+    @property
+    def success(self) -> bool:
+        return self is Status.SUCCESS
+
+
+_MESSAGES = {
+    Status.SUCCESS: "Optimal: the scaled KKT conditions hold to the requested tolerances.",
+    Status.MAX_ITER: (
+        "Iteration limit reached before the KKT conditions held; the best point found is "
+        "returned. Increase `max_iter`, give a better x0, or try hessian='exact'."
+    ),
+    Status.MAX_TIME: (
+        "Time budget `max_time` exhausted; the best point found is returned. Increase "
+        "`max_time` or warm-start from this result."
+    ),
+    Status.SMALL_STEP: (
+        "The step became smaller than `xtol` while the KKT conditions do not hold to the "
+        "tolerances; the problem may be badly scaled or the tolerance too tight. Rescale the "
+        "problem, loosen `tol`, or supply exact derivatives."
+    ),
+    Status.LINESEARCH_FAILED: (
+        "The line search could not decrease the merit function; the derivatives may be "
+        "inaccurate or the problem non-smooth. Check `jac` (e.g. with scipy.optimize.check_grad), "
+        "use jac='3-point', or rescale the problem."
+    ),
+    Status.QP_FAILED: (
+        "Every QP backend tried failed on the QP subproblem (including its elastic "
+        "relaxation). Try another `qp_solver`, check the problem data for NaN, or rescale it."
+    ),
+    Status.INFEASIBLE: (
+        "Converged to a point that locally minimises the constraint violation without "
+        "reaching feasibility: the constraints may be inconsistent. The minimum-violation "
+        "point is returned; try another x0 or check the constraints."
+    ),
+    Status.CALLBACK_STOP: "Stopped by the callback (it raised StopIteration).",
+    Status.NUMERICAL_ERROR: (
+        "A user function returned NaN or inf at every trial point along the step; the "
+        "function may be undefined near the current iterate. Tighten `bounds` to its domain."
+    ),
+}
+
+
+class SQPResult(OptimizeResult):
+    """Result of an SQP solve; a :class:`scipy.optimize.OptimizeResult` with more fields.
+
+    Attributes
+    ----------
+    x : ndarray, shape (n,)
+        Best point found (the solution when ``success``).
+    fun : float
+        Objective at ``x``.
+    jac : ndarray, shape (n,)
+        Objective gradient at ``x``.
+    success : bool
+        True only when the scaled KKT test passed.
+    status : Status
+        How the solve ended; ``message`` says what it means and what to try.
+    nit, nfev, njev, nhev : int
+        Iterations; objective evaluations (finite-difference ones included); gradient and
+        Hessian evaluations.
+    ncev, ncjev : int
+        Constraint evaluations (finite-difference ones included) and constraint Jacobian
+        evaluations.
+    multipliers : list of ndarray
+        One array per constraint block, in the order given (see the module docstring for the sign).
+    bound_multipliers : ndarray, shape (n,)
+        Multipliers of the bounds (``>= 0`` at an active lower bound, ``<= 0`` at an upper one).
+    constr : list of ndarray
+        Constraint values per block at ``x``.
+    maxcv : float
+        Largest constraint or bound violation at ``x``.
+    kkt : dict
+        ``stationarity`` (inf-norm of the Lagrangian gradient), ``feasibility`` (= maxcv),
+        ``complementarity`` (largest ``|lam_i| * slack_i``), ``dual_feasibility`` (largest
+        wrong-sign multiplier), and ``scaled_stationarity`` as used by the test.
+    nqp : int
+        Number of QP subproblems solved.
+    qp_solvers : collections.Counter
+        Which QP backends served the accepted QP solutions (fallbacks included).
+    time : dict
+        Seconds spent in user functions (``eval``), in QP solves (``qp``), in total (``total``).
+    history : list of dict
+        Per-iteration records when the ``history`` option is on.
+    penalty : float
+        Final penalty parameter of the l1 merit function.
+    """
+
+    def __repr__(self) -> str:  # compact, keeps arrays short
+        keys = ["status", "success", "message", "fun", "x", "maxcv", "nit", "nfev", "njev", "nqp"]
+        items = []
+        for k in keys:
+            if k in self:
+                v = self[k]
+                if isinstance(v, np.ndarray):
+                    v = np.array2string(v, precision=6, threshold=10)
+                items.append(f"{k:>8}: {v}")
+        return "\n".join(items)
+
+
+def _empty_counter() -> Counter:
+    return Counter()
+
+
+def make_result(**fields: Any) -> SQPResult:
+    """Assemble an :class:`SQPResult` (internal helper of the solver)."""
+    res = SQPResult(**fields)
+    res.setdefault("qp_solvers", _empty_counter())
+    return res

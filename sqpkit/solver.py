@@ -1,0 +1,528 @@
+"""The SQP loop (paper section 2.4, eqs. 6-12 and 24-26), and nothing else.
+
+Each iteration: test the scaled KKT conditions; form the QP model (gradient, linearised
+constraints, Hessian approximation B); solve it (with checked fallback and elastic mode); raise
+the merit penalty so the step is a descent direction; Armijo backtracking on the l1 merit with a
+second-order correction; update B with the change in the Lagrangian gradient.
+"""
+
+from __future__ import annotations
+
+import copy
+import inspect
+import time
+import warnings
+from collections import Counter
+from dataclasses import dataclass, fields
+from typing import Any, Callable, Literal
+
+import numpy as np
+from scipy.optimize import OptimizeResult
+
+from .derivatives import Evaluator
+from .exceptions import ProblemDefinitionError, SQPError
+from .hessian import BFGS, SR1, HessianApproximation, convexify
+from .kkt import kkt_residuals, scaled_violation
+from .linesearch import armijo_backtracking
+from .merit import L1Merit, l1_violation
+from .problem import Problem
+from .qp.registry import DEFAULT_BACKEND
+from .qp.subproblem import QPSubproblemSolver
+from .result import SQPResult, Status
+
+__all__ = ["SQP", "SQPOptions", "SQPState", "InvalidOptionError"]
+
+#: Elastic weight: at least this, and at least the merit penalty, on entering elastic mode.
+ELASTIC_WEIGHT_MIN = 1e2
+#: Elastic weight is multiplied by this while the linearisation stays inconsistent ...
+ELASTIC_WEIGHT_GROWTH = 10.0
+#: ... up to this value, where a stalled violation means local infeasibility.
+ELASTIC_WEIGHT_MAX = 1e10
+
+
+class InvalidOptionError(SQPError, ValueError):
+    """An option name or value is not valid."""
+
+
+@dataclass(frozen=True)
+class SQPOptions:
+    """Options of :class:`SQP`; every tolerance and algorithmic constant of ours is here.
+
+    Attributes
+    ----------
+    tol : float
+        Scaled stationarity and complementarity tolerance of the KKT test.
+    constraint_tol : float
+        Feasibility tolerance, on the violation relative to ``max(1, |bound|)``.
+    max_iter : int
+        Iteration budget per solve.
+    max_time : float or None
+        Wall-clock budget per solve in [s]; the best point found is returned on expiry.
+    xtol : float
+        The run ends (KKT test with the QP multipliers) when ``||d||_inf <= xtol (1 + ||x||_inf)``.
+    penalty : float
+        Initial penalty of the l1 merit function.
+    armijo : float
+        Sufficient-decrease constant c1 of the Armijo condition.
+    min_alpha : float
+        Smallest step length the line search tries.
+    second_order_correction : bool
+        Try a second-order correction when the full step is rejected (Maratos effect).
+    qp_options : dict or None
+        Options of the QP backend, passed to it unchanged.
+    qp_fallback : 'auto', sequence of str, or None
+        Backends tried when the chosen one fails ('auto': installed ones of
+        ``sqpkit.qp.FALLBACK_ORDER``; None: no fallback).
+    qp_check_tol : float
+        Relative tolerance on the residuals of every QP answer (checked by sqpkit).
+    finite_diff_rel_step : float or None
+        Relative finite-difference step; None picks sqrt(eps) ('2-point') or eps**(1/3).
+    verbose : bool
+        Print an iteration table.
+    history : bool
+        Record per-iteration data in ``result.history``.
+    """
+
+    tol: float = 1e-6
+    constraint_tol: float = 1e-8
+    max_iter: int = 200
+    max_time: float | None = None
+    xtol: float = 1e-12
+    penalty: float = 1.0
+    armijo: float = 1e-4
+    min_alpha: float = 1e-10
+    second_order_correction: bool = True
+    qp_options: dict | None = None
+    qp_fallback: Any = "auto"
+    qp_check_tol: float = 1e-6
+    finite_diff_rel_step: float | None = None
+    verbose: bool = False
+    history: bool = False
+
+    def __post_init__(self) -> None:
+        positive = ("tol", "constraint_tol", "xtol", "penalty", "min_alpha", "qp_check_tol")
+        for name in positive:
+            v = getattr(self, name)
+            if not isinstance(v, (int, float)) or isinstance(v, bool) or not v > 0:
+                raise InvalidOptionError(f"option {name}={v!r} must be a positive number.")
+        if not 0 < self.armijo < 0.5:
+            raise InvalidOptionError(f"option armijo={self.armijo!r} must be in (0, 0.5).")
+        if isinstance(self.max_iter, bool) or not isinstance(self.max_iter, (int, np.integer)) \
+                or self.max_iter < 0:
+            raise InvalidOptionError(f"option max_iter={self.max_iter!r} must be an integer >= 0.")
+        if self.max_time is not None and not (
+            isinstance(self.max_time, (int, float)) and self.max_time > 0
+        ):
+            raise InvalidOptionError(f"option max_time={self.max_time!r} must be > 0 or None.")
+        if self.finite_diff_rel_step is not None and not self.finite_diff_rel_step > 0:
+            raise InvalidOptionError("option finite_diff_rel_step must be > 0 or None.")
+
+    @classmethod
+    def names(cls) -> list[str]:
+        return [f.name for f in fields(cls)]
+
+    @classmethod
+    def from_dict(cls, options: dict[str, Any] | None) -> SQPOptions:
+        options = dict(options or {})
+        unknown = sorted(set(options) - set(cls.names()))
+        if unknown:
+            raise InvalidOptionError(
+                f"unknown option(s) {unknown}; valid options are: {', '.join(cls.names())}."
+            )
+        return cls(**options)
+
+
+@dataclass
+class SQPState:
+    """What a solve hands to the next one as a warm start (kept in ``result.state``)."""
+
+    B: np.ndarray | None
+    lam: np.ndarray
+    z: np.ndarray
+    d: np.ndarray | None
+    penalty: float
+
+
+HessianSpec = Literal["bfgs", "sr1", "exact"] | HessianApproximation
+
+
+def _make_hessian(spec: Any) -> HessianApproximation | None:
+    if isinstance(spec, HessianApproximation):
+        return copy.deepcopy(spec)  # a fresh copy per solve; initialize() resets it
+    if spec in ("bfgs", None):
+        return BFGS()
+    if spec == "sr1":
+        return SR1()
+    if spec == "exact":
+        return None
+    raise InvalidOptionError(
+        f"hessian={spec!r} is not understood; use 'bfgs', 'sr1', 'exact' or an instance of "
+        "sqpkit.BFGS / sqpkit.SR1."
+    )
+
+
+class SQP:
+    """A reusable SQP solver (configuration validated on construction).
+
+    Parameters
+    ----------
+    qp_solver : str or QPBackend, optional
+        QP backend by name (see :func:`sqpkit.available_backends`); default ``'daqp'``.
+    hessian : {'bfgs', 'sr1', 'exact'} or HessianApproximation
+        Damped BFGS (default), SR1, or the problem's exact Hessian of the Lagrangian.
+    **options
+        See :class:`SQPOptions`.
+
+    Examples
+    --------
+    >>> solver = SQP(qp_solver="daqp", max_iter=50)
+    >>> res = solver.solve(problem, x0)                       # doctest: +SKIP
+    >>> res2 = solver.solve(problem, x0_new, warm_start=res)  # reuses B and multipliers
+    """
+
+    def __init__(self, qp_solver: Any = None, hessian: HessianSpec = "bfgs", **options: Any):
+        self.options = SQPOptions.from_dict(options)
+        _make_hessian(hessian)  # validate now
+        self.hessian = hessian
+        self.qp_solver = DEFAULT_BACKEND if qp_solver is None else qp_solver
+        self._qp = QPSubproblemSolver(
+            self.qp_solver, self.options.qp_fallback, self.options.qp_options,
+            self.options.qp_check_tol,
+        )
+
+    # ------------------------------------------------------------------------------------------
+    def solve(
+        self,
+        problem: Problem,
+        x0: Any = None,
+        warm_start: SQPResult | None = None,
+        callback: Callable[..., Any] | None = None,
+    ) -> SQPResult:
+        """Solve ``problem`` from ``x0`` (or ``warm_start.x``).
+
+        Parameters
+        ----------
+        problem : Problem
+        x0 : array_like, shape (n,), optional
+            Starting point; moved inside the bounds (with a warning) if outside.
+        warm_start : SQPResult, optional
+            A previous result: its multipliers and Hessian approximation are reused when the
+            sizes match (the MPC use: ``x0`` is then the shifted previous solution).
+        callback : callable, optional
+            ``callback(intermediate_result)`` (an OptimizeResult with ``x`` and ``fun``) or
+            ``callback(xk)``, each iteration; raising StopIteration ends the run.
+        """
+        if not isinstance(problem, Problem):
+            raise ProblemDefinitionError(
+                f"problem must be a sqpkit.Problem; got {type(problem).__name__} "
+                "(use sqpkit.minimize for scipy-style arguments)."
+            )
+        if x0 is None:
+            if warm_start is None:
+                raise ProblemDefinitionError("x0 is required (or give warm_start=previous result).")
+            x0 = warm_start.x
+        return _Run(self, problem, x0, warm_start, callback).run()
+
+
+def _callback_style(cb: Callable[..., Any]) -> str:
+    try:
+        params = inspect.signature(cb).parameters
+    except (TypeError, ValueError):
+        return "x"
+    return "result" if "intermediate_result" in params else "x"
+
+
+class _Run:
+    """State of one solve (kept out of the SQP object so that solver objects are reusable)."""
+
+    def __init__(self, sqp: SQP, problem: Problem, x0: Any, warm: SQPResult | None, cb: Any):
+        self.opt = sqp.options
+        self.sqp = sqp
+        self.problem = problem
+        self.cb = cb
+        self.t0 = time.perf_counter()
+        x = problem.check_x0(x0)
+        lb, ub = problem.lb, problem.ub
+        if np.any(x < lb) or np.any(x > ub):
+            bad = np.flatnonzero((x < lb) | (x > ub))
+            warnings.warn(
+                f"x0 is outside the bounds at indices {bad.tolist()[:10]}; it was moved inside.",
+                RuntimeWarning,
+                stacklevel=4,
+            )
+            x = np.clip(x, lb, ub)
+        self.x = x
+        self.ev = Evaluator(problem, x, self.opt.finite_diff_rel_step)
+        self.hess = _make_hessian(sqp.hessian)
+        if self.hess is None and not problem.has_hessian:
+            raise ProblemDefinitionError(
+                "hessian='exact' needs the Hessian of the Lagrangian; missing: "
+                + ", ".join(problem.missing_hessians())
+                + ". Give them, or use hessian='bfgs'."
+            )
+        self.warm = warm.get("state") if warm is not None else None
+
+    # -- helpers -------------------------------------------------------------------------------
+    def _eval_all(self, x: np.ndarray) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
+        return self.ev.f(x), self.ev.grad(x), self.ev.cons(x), self.ev.cjac(x)
+
+    def _merit_at(self, merit: L1Merit) -> Callable[[np.ndarray], float]:
+        ev = self.ev
+
+        def phi(x: np.ndarray) -> float:
+            f = ev.f(x)
+            if not np.isfinite(f):
+                return np.inf
+            c = ev.cons(x)
+            if not np.all(np.isfinite(c)):
+                return np.inf
+            return merit.value(f, l1_violation(c, ev.cl, ev.cu))
+
+        return phi
+
+    def _lagrangian_grad(self, g: np.ndarray, J: np.ndarray, lam: np.ndarray) -> np.ndarray:
+        return g - J.T @ lam if J.size else g.copy()
+
+    # -- the loop --------------------------------------------------------------------------------
+    def run(self) -> SQPResult:
+        opt, ev, problem = self.opt, self.ev, self.problem
+        n, m = problem.n, ev.m
+        lb, ub, cl, cu = problem.lb, problem.ub, ev.cl, ev.cu
+        x = self.x
+        f, g, c, J = self._eval_all(x)
+        for name, val in (("fun", f), ("the gradient", g), ("the constraints", c),
+                          ("the constraint Jacobian", J)):
+            if not np.all(np.isfinite(val)):
+                raise ProblemDefinitionError(
+                    f"{name} is not finite at x0; start from a point where the problem is defined "
+                    "(tighten `bounds` to the functions' domain)."
+                )
+        warm = self.warm
+        lam = warm.lam.copy() if warm is not None and warm.lam.shape == (m,) else np.zeros(m)
+        z = warm.z.copy() if warm is not None and warm.z.shape == (n,) else np.zeros(n)
+        d_prev = warm.d if warm is not None and warm.d is not None and warm.d.shape == (n,) else None
+        if self.hess is not None:
+            self.hess.initialize(n, warm.B if warm is not None else None)
+        merit = L1Merit(opt.penalty)
+        phi = self._merit_at(merit)
+        rho = ELASTIC_WEIGHT_MIN
+        qp_time = 0.0
+        nqp = 0
+        served: Counter = Counter()
+        history: list[dict[str, Any]] = []
+        best: tuple | None = None
+        status = Status.MAX_ITER
+        nit = 0
+        alpha = 0.0
+        step_norm = 0.0
+        if opt.verbose:
+            print(f"{'iter':>4} {'f':>14} {'maxcv':>9} {'optim':>9} {'step':>9} {'alpha':>8} "
+                  f"{'penalty':>9} {'qp ms':>7} qp")
+
+        def kkt_now() -> dict[str, float]:
+            return kkt_residuals(g, J, c, cl, cu, x, lb, ub, lam, z)
+
+        def converged(k: dict[str, float]) -> bool:
+            return (k["scaled_stationarity"] <= opt.tol and k["scaled_complementarity"] <= opt.tol
+                    and k["feasibility_scaled"] <= opt.constraint_tol)
+
+        def record_best() -> None:
+            nonlocal best
+            _, viol = scaled_violation(c, cl, cu, x, lb, ub)
+            key = (0, f) if viol <= opt.constraint_tol else (1, viol)
+            if best is None or key < best[0]:
+                best = (key, x.copy(), f, g.copy(), c.copy(), J.copy(), lam.copy(), z.copy())
+
+        last_backend = ""
+        while True:
+            k = kkt_now()
+            record_best()
+            if converged(k):
+                status = Status.SUCCESS
+                break
+            if nit >= opt.max_iter:
+                status = Status.MAX_ITER
+                break
+            if opt.max_time is not None and time.perf_counter() - self.t0 >= opt.max_time:
+                status = Status.MAX_TIME
+                break
+
+            # -- QP subproblem -----------------------------------------------------------------
+            if self.hess is None:
+                B = convexify(ev.hess_lagrangian(x, lam))
+            else:
+                B = self.hess.qp_matrix()
+            v = l1_violation(c, cl, cu)
+            rho = max(rho, merit.mu)
+            warm_qp = (d_prev, lam, z) if d_prev is not None else (np.zeros(n), lam, z)
+            sub = self.sqp._qp.solve(B, g, J, c, cl, cu, lb - x, ub - x, rho, warm_qp)
+            nqp += 1
+            qp_time += sub.time
+            if not sub.ok:
+                status = Status.QP_FAILED
+                self.qp_attempts = sub.attempts
+                break
+            # elastic mode with an inconsistent linearisation: steer towards feasibility
+            while sub.elastic and sub.lin_violation > 0.0 and v > 0.0 and \
+                    v - sub.lin_violation < 0.1 * v and rho < ELASTIC_WEIGHT_MAX:
+                rho = min(rho * ELASTIC_WEIGHT_GROWTH, ELASTIC_WEIGHT_MAX)
+                sub2 = self.sqp._qp.solve(B, g, J, c, cl, cu, lb - x, ub - x, rho, warm_qp)
+                nqp += 1
+                qp_time += sub2.time
+                if not sub2.ok:
+                    break
+                sub = sub2
+            last_backend = sub.backend
+            served[sub.backend] += 1
+            d = np.clip(sub.d, lb - x, ub - x)
+            lin_v = sub.lin_violation
+            if sub.elastic and v > 0 and (v - lin_v) <= 1e-10 * max(1.0, v) \
+                    and rho >= ELASTIC_WEIGHT_MAX:
+                _, viol = scaled_violation(c, cl, cu, x, lb, ub)
+                if viol > opt.constraint_tol:
+                    status = Status.INFEASIBLE
+                    break
+            if sub.elastic:
+                merit.mu = max(merit.mu, min(rho, ELASTIC_WEIGHT_MAX))
+            merit.update(g, d, B, v, lin_v, sub.lam)
+            dphi = merit.directional_derivative(g, d, v, lin_v)
+            step_norm = float(np.max(np.abs(d), initial=0.0))
+
+            # -- negligible step: the QP multipliers decide ------------------------------------
+            if step_norm <= opt.xtol * (1.0 + float(np.max(np.abs(x)))):
+                lam, z = sub.lam, sub.z
+                k = kkt_now()
+                status = Status.SUCCESS if converged(k) else Status.SMALL_STEP
+                if status is not Status.SUCCESS and sub.elastic:
+                    status = Status.INFEASIBLE
+                nit += 1
+                break
+
+            # -- merit decrease (line search with second-order correction) --------------------
+            phi0 = merit.value(f, v)
+
+            def soc() -> np.ndarray | None:
+                nonlocal nqp, qp_time
+                if not opt.second_order_correction or m == 0:
+                    return None
+                c_trial = ev.cons(x + d)
+                if not np.all(np.isfinite(c_trial)):
+                    return None
+                s2 = self.sqp._qp.solve(B, g, J, c_trial - J @ d, cl, cu, lb - x, ub - x, rho,
+                                        (d, sub.lam, sub.z))
+                nqp += 1
+                qp_time += s2.time
+                if not s2.ok or s2.elastic:
+                    return None
+                return np.clip(s2.d, lb - x, ub - x)
+
+            ls = armijo_backtracking(phi, x, d, phi0, dphi, opt.min_alpha, opt.armijo,
+                                     soc if m else None)
+            if not ls.ok:
+                status = Status.NUMERICAL_ERROR if ls.nonfinite == ls.trials else \
+                    Status.LINESEARCH_FAILED
+                lam, z = sub.lam, sub.z
+                nit += 1
+                break
+            alpha = ls.alpha
+            x_new = ls.x
+            # -- new point, Hessian update ------------------------------------------------------
+            f_new, g_new, c_new, J_new = self._eval_all(x_new)
+            if not (np.all(np.isfinite(g_new)) and np.all(np.isfinite(J_new))):
+                status = Status.NUMERICAL_ERROR
+                nit += 1
+                break
+            lam, z = sub.lam, sub.z
+            if self.hess is not None:
+                s = x_new - x
+                y = self._lagrangian_grad(g_new, J_new, lam) - self._lagrangian_grad(g, J, lam)
+                self.hess.update(s, y)
+            d_prev = x_new - x
+            x, f, g, c, J = x_new, f_new, g_new, c_new, J_new
+            nit += 1
+            maxcv = scaled_violation(c, cl, cu, x, lb, ub)[0]
+            k = kkt_now()
+            if opt.verbose:
+                print(f"{nit:4d} {f:14.7e} {maxcv:9.2e} {k['scaled_stationarity']:9.2e} "
+                      f"{step_norm:9.2e} {alpha:8.2e} {merit.mu:9.2e} {1e3 * sub.time:7.2f} "
+                      f"{sub.backend}{' elastic' if sub.elastic else ''}{' soc' if ls.soc else ''}")
+            if opt.history:
+                history.append({
+                    "nit": nit, "f": f, "maxcv": maxcv, "optimality": k["scaled_stationarity"],
+                    "step_norm": step_norm, "alpha": alpha, "penalty": merit.mu,
+                    "qp_time": sub.time, "qp_solver": sub.backend, "elastic": sub.elastic,
+                    "soc": ls.soc,
+                })
+            if self.cb is not None:
+                try:
+                    if _callback_style(self.cb) == "result":
+                        self.cb(OptimizeResult(x=x.copy(), fun=f, nit=nit, maxcv=maxcv,
+                                               optimality=k["scaled_stationarity"]))
+                    else:
+                        self.cb(x.copy())
+                except StopIteration:
+                    record_best()
+                    status = Status.CALLBACK_STOP
+                    break
+
+        # -- result ------------------------------------------------------------------------------
+        if status is not Status.SUCCESS and best is not None and not np.array_equal(best[1], x):
+            _, x, f, g, c, J, lam, z = best
+        k = kkt_residuals(g, J, c, cl, cu, x, lb, ub, lam, z)
+        if status is Status.SUCCESS and not converged(k):  # defensive: never claim falsely
+            status = Status.SMALL_STEP
+        total = time.perf_counter() - self.t0
+        mults = [lam[sl].copy() for sl in ev.slices]
+        constr = [c[sl].copy() for sl in ev.slices]
+        msg = status.message
+        if status is Status.QP_FAILED:
+            msg += " Attempts: " + "; ".join(getattr(self, "qp_attempts", []))
+        res = SQPResult(
+            x=x.copy(), fun=float(f), jac=g.copy(), success=status.success, status=status,
+            message=msg, nit=nit, nfev=ev.nfev, njev=ev.njev, nhev=ev.nhev, ncev=ev.ncev,
+            ncjev=ev.ncjev, multipliers=mults, bound_multipliers=z.copy(), constr=constr,
+            maxcv=k["feasibility"], kkt=k, nqp=nqp, qp_solvers=served, qp_solver=last_backend,
+            time={"eval": ev.time, "qp": qp_time, "total": total}, history=history,
+            penalty=merit.mu,
+            state=SQPState(B=None if self.hess is None else self.hess.B.copy(), lam=lam.copy(),
+                           z=z.copy(), d=d_prev, penalty=merit.mu),
+        )
+        if opt.verbose:
+            print(f"{status.name}: {status.message}")
+        return res
+
+
+def solve_options(options: dict[str, Any] | None, tol: float | None) -> dict[str, Any]:
+    """Merge ``minimize``'s ``tol`` into its ``options`` (``tol`` sets both tolerances unless
+    the options set them)."""
+    opts = dict(options or {})
+    if tol is not None:
+        opts.setdefault("tol", tol)
+        opts.setdefault("constraint_tol", min(tol, SQPOptions.constraint_tol) if tol else tol)
+    return opts
+
+
+def as_hessian_spec(hess: Any) -> tuple[Any, Callable[..., Any] | None]:
+    """Split ``minimize``'s ``hess`` into (SQP's hessian spec, Problem's objective Hessian)."""
+    if callable(hess) and not isinstance(hess, HessianApproximation):
+        return "exact", hess
+    if hess is None:
+        return "bfgs", None
+    if isinstance(hess, str) and hess.lower() in ("bfgs", "sr1"):
+        return hess.lower(), None
+    if isinstance(hess, HessianApproximation):
+        return hess, None
+    try:  # scipy's HessianUpdateStrategy instances: map by name
+        from scipy.optimize import BFGS as ScipyBFGS
+        from scipy.optimize import SR1 as ScipySR1
+
+        if isinstance(hess, ScipyBFGS):
+            return "bfgs", None
+        if isinstance(hess, ScipySR1):
+            return "sr1", None
+    except ImportError:  # pragma: no cover
+        pass
+    raise InvalidOptionError(
+        f"hess={hess!r} is not understood; give a callable Hessian of the objective, "
+        "'bfgs', 'sr1', or an instance of sqpkit.BFGS / sqpkit.SR1."
+    )
