@@ -25,7 +25,7 @@ __all__ = ["QpsolversBackend", "DEFAULT_OPTIONS", "available"]
 #: sqpkit's default options per backend (keyword arguments passed through qpsolvers).
 DEFAULT_OPTIONS: dict[str, dict[str, Any]] = {
     # operator splitting: its default 1e-3 tolerances are far too loose for SQP steps
-    "osqp": {"eps_abs": 1e-9, "eps_rel": 1e-9, "polishing": True, "max_iter": 50_000},
+    "osqp": {"eps_abs": 1e-9, "eps_rel": 1e-9, "max_iter": 50_000},
     # proxqp's defaults return inaccurate answers without its duality-gap check
     "proxqp": {
         "eps_abs": 1e-9,
@@ -38,6 +38,8 @@ DEFAULT_OPTIONS: dict[str, dict[str, Any]] = {
     "scs": {"eps_abs": 1e-9, "eps_rel": 1e-9, "max_iters": 100_000},
     "clarabel": {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10},
     "piqp": {"eps_abs": 1e-10, "eps_rel": 1e-10},
+    "cvxopt": {"abstol": 1e-10, "reltol": 1e-10, "feastol": 1e-10},
+    "ecos": {"abstol": 1e-10, "reltol": 1e-10, "feastol": 1e-10},
 }
 
 #: Backends that use a primal initial guess (qpsolvers' ``initvals``).
@@ -119,8 +121,8 @@ class QpsolversBackend(QPBackend):
             return QPAnswer(False, backend=self.name, solve_time=dt)
         lam = np.zeros(qp.m)
         if ie.size and sol.y is not None:
-            lam[ie] = -sol.y
-        zg = sol.z if sol.z is not None else np.zeros(0 if G is None else G.shape[0])
+            lam[ie] = -np.asarray(sol.y, dtype=float)
+        zg = np.asarray(sol.z, dtype=float) if sol.z is not None else np.zeros(0)
         k = 0
         for rows, sign in ((iu, -1.0), (il, 1.0)):
             if zg.size >= k + rows.size:

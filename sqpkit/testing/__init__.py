@@ -11,8 +11,8 @@ Examples
 >>> from sqpkit import testing
 >>> p = testing.get("hs071")
 >>> kw = p.scipy_kwargs(jac="analytic")            # doctest: +SKIP
->>> [q.name for q in testing.select("equality", exclude="inequality")][:3]
-['hs006', 'hs007', 'hs008']
+>>> sorted(q.name for q in testing.select("equality", exclude="inequality"))[:3]
+['degenerate_duplicate_eq', 'hs006', 'hs007']
 """
 
 from __future__ import annotations

@@ -59,6 +59,7 @@ KNOWN_TAGS = STRUCTURE_TAGS | {
     "infeasible",
     "degenerate",
     "maratos",
+    "multimodal",
     "nonconvex",
     "x0_outside_bounds",
 }
@@ -131,6 +132,13 @@ class TestProblem:
         Known optimal objective value (``nan`` for infeasible problems).
     x_star : array_like or None
         Known minimizer, ``None`` if it is not unique or not known.
+    x_opt : array_like or None
+        One known minimizer attaining ``f_star``; defaults to ``x_star``, given separately when
+        the minimizer is not unique.
+    f_local : tuple of float
+        Objective values of other local minimizers, documented or verified, that solvers started
+        at ``x0`` are known to reach (IPOPT does).  A run ending there found a local solution, not
+        a wrong one; such problems are tagged ``'multimodal'``.
     lam_star : mapping or None
         Known multipliers: keys among ``'eq'``, ``'ineq'``, ``'z'`` (bounds), in the sign
         convention of the module docstring.
@@ -156,6 +164,8 @@ class TestProblem:
     ub: np.ndarray | None = None
     f_star: float = float("nan")
     x_star: np.ndarray | None = None
+    x_opt: np.ndarray | None = None
+    f_local: tuple[float, ...] = ()
     lam_star: Mapping[str, np.ndarray] | None = None
     tags: frozenset[str] = frozenset()
     source: str = ""
@@ -173,6 +183,11 @@ class TestProblem:
         setattr_(self, "f_star", float(self.f_star))
         if self.x_star is not None:
             setattr_(self, "x_star", _vector(self.x_star, n, "x_star"))
+            if self.x_opt is None:
+                setattr_(self, "x_opt", self.x_star)
+        if self.x_opt is not None:
+            setattr_(self, "x_opt", _vector(self.x_opt, n, "x_opt"))
+        setattr_(self, "f_local", tuple(float(v) for v in self.f_local))
         if self.lam_star is not None:
             unknown = set(self.lam_star) - {"eq", "ineq", "z"}
             if unknown:
@@ -201,6 +216,8 @@ class TestProblem:
                              f"{sorted(given & STRUCTURE_TAGS)}")
         if np.any(self.x0 < self.lb) or np.any(self.x0 > self.ub):
             structure.add("x0_outside_bounds")
+        if self.f_local:
+            structure.add("multimodal")
         setattr_(self, "tags", given | structure)
         self._cache.update(m_eq=m_eq, m_ineq=m_ineq)
 
@@ -238,6 +255,12 @@ class TestProblem:
         if fun is None:
             return np.zeros(0)
         return np.array([float(v) for v in fun(np.asarray(x, dtype=float), NUMPY_OPS)])
+
+    def is_optimal_value(self, fun: float, rtol: float = 1e-6, atol: float = 1e-8,
+                         local: bool = False) -> bool:
+        """Whether ``fun`` equals ``f_star`` (or, with ``local``, a value in ``f_local``)."""
+        targets = (self.f_star, *self.f_local) if local else (self.f_star,)
+        return any(abs(fun - t) <= atol + rtol * abs(t) for t in targets)
 
     def violation(self, x: Any) -> float:
         """Maximum constraint violation at ``x`` (equalities, inequalities and bounds)."""

@@ -46,7 +46,9 @@ _NOT_UNIQUE = "x_star is None: the minimizer is not unique ({})."
 # ---------------------------------------------------------------- problems 1-24: n = 2
 _hs(1, [-2, 1], _rosenbrock, lb=[-INF, -1.5], f_star=0.0, x_star=[1, 1])
 _hs(2, [-2, 1], _rosenbrock, lb=[-INF, 1.5],
-    f_star=0.050426188037, x_star=[1.2243707487363, 1.5])
+    f_star=0.050426188037, x_star=[1.2243707487363, 1.5], f_local=(4.9412292907,),
+    notes="From x0 solvers usually reach the local minimizer (-1.2210262, 1.5), f = 4.941229 "
+          "(both values are listed in CUTEst's HS2).")
 _hs(3, [10, 1], lambda x, ops: x[1] + 1e-5 * (x[1] - x[0]) ** 2, lb=[-INF, 0],
     f_star=0.0, x_star=[0, 0])
 _hs(4, [1.125, 0.125], lambda x, ops: (x[0] + 1) ** 3 / 3 + x[1], lb=[1, 0],
@@ -63,10 +65,11 @@ _hs(7, [2, 2], lambda x, ops: ops.log(1 + x[0] ** 2) - x[1],
     f_star=-sqrt(3), x_star=[0, sqrt(3)], lam_star={"eq": [-1 / (2 * sqrt(3))]})
 _hs(8, [2, 1], lambda x, ops: -1.0 + 0 * x[0],
     eq=lambda x, ops: [x[0] ** 2 + x[1] ** 2 - 25, x[0] * x[1] - 9],
-    f_star=-1.0, notes=_NOT_UNIQUE.format("constant objective, four feasible points"))
+    f_star=-1.0, x_opt=[(sqrt(43) + sqrt(7)) / 2, (sqrt(43) - sqrt(7)) / 2],
+    notes=_NOT_UNIQUE.format("constant objective, four feasible points"))
 _hs(9, [0, 0], lambda x, ops: ops.sin(pi * x[0] / 12) * ops.cos(pi * x[1] / 16),
     eq=lambda x, ops: [4 * x[0] - 3 * x[1]],
-    f_star=-0.5, tags=("linear", "nonconvex"),
+    f_star=-0.5, x_opt=[-3, -4], tags=("linear", "nonconvex"),
     notes=_NOT_UNIQUE.format("x* = (12k - 3, 16k - 4) for every integer k"))
 _hs(10, [-10, 10], lambda x, ops: x[0] - x[1],
     ineq=lambda x, ops: [-3 * x[0] ** 2 + 2 * x[0] * x[1] - x[1] ** 2 + 1],
@@ -106,7 +109,10 @@ _hs(19, [20.1, 5.84], lambda x, ops: (x[0] - 10) ** 3 + (x[1] - 20) ** 3,
 _hs(20, [-2, 1], _rosenbrock,
     ineq=lambda x, ops: [x[0] + x[1] ** 2, x[0] ** 2 + x[1], x[0] ** 2 + x[1] ** 2 - 1],
     lb=[-0.5, -INF], ub=[0.5, INF],
-    f_star=81.5 - 25 * sqrt(3), x_star=[0.5, sqrt(3) / 2], tags=("nonconvex",))
+    f_star=81.5 - 25 * sqrt(3), x_star=[0.5, sqrt(3) / 2], tags=("nonconvex",),
+    f_local=(83.5 - 25 * sqrt(3),),
+    notes="x0 projected on the bounds lies in the basin of the local minimizer "
+          "(-0.5, sqrt(3)/2), f = 83.5 - 25 sqrt(3).")
 _hs(21, [-1, -1], lambda x, ops: 0.01 * x[0] ** 2 + x[1] ** 2 - 100,
     ineq=lambda x, ops: [10 * x[0] - x[1] - 10], lb=[2, -50], ub=[50, 50],
     f_star=-99.96, x_star=[2, 0], tags=("linear",))
@@ -126,7 +132,7 @@ _hs(24, [1, 0.5], lambda x, ops: ((x[0] - 3) ** 2 - 9) * x[1] ** 3 / (27 * sqrt(
 # ---------------------------------------------------------------- problems 26-37: n = 3
 _hs(26, [-2.6, 2, 2], lambda x, ops: (x[0] - x[1]) ** 2 + (x[1] - x[2]) ** 4,
     eq=lambda x, ops: [(1 + x[1] ** 2) * x[0] + x[2] ** 4 - 3],
-    f_star=0.0,
+    f_star=0.0, x_opt=[1, 1, 1],
     notes=_NOT_UNIQUE.format("x = (t, t, t) with t^4 + t^3 + t = 3: t = 1 (the book's x*) "
                              "and t = -1.6109"))
 _hs(27, [2, 2, 2], lambda x, ops: 0.01 * (x[0] - 1) ** 2 + (x[1] - x[0] ** 2) ** 2,
@@ -137,7 +143,7 @@ _hs(28, [-4, 1, 1], lambda x, ops: (x[0] + x[1]) ** 2 + (x[1] + x[2]) ** 2,
     f_star=0.0, x_star=[0.5, -0.5, 0.5], tags=("linear",))
 _hs(29, [1, 1, 1], lambda x, ops: -x[0] * x[1] * x[2],
     ineq=lambda x, ops: [48 - x[0] ** 2 - 2 * x[1] ** 2 - 4 * x[2] ** 2],
-    f_star=-16 * sqrt(2),
+    f_star=-16 * sqrt(2), x_opt=[4, 2 * sqrt(2), 2],
     notes=_NOT_UNIQUE.format("x* = (4, 2 sqrt 2, 2) up to the signs of two components"))
 _hs(30, [1, 1, 1], lambda x, ops: x[0] ** 2 + x[1] ** 2 + x[2] ** 2,
     ineq=lambda x, ops: [x[0] ** 2 + x[1] ** 2 - 1], lb=[1, -10, -10], ub=[10, 10, 10],
@@ -184,7 +190,7 @@ _hs(39, [2, 2, 2, 2], lambda x, ops: -x[0],
     f_star=-1.0, x_star=[1, 1, 0, 0])
 _hs(40, [0.8, 0.8, 0.8, 0.8], lambda x, ops: -x[0] * x[1] * x[2] * x[3],
     eq=lambda x, ops: [x[0] ** 3 + x[1] ** 2 - 1, x[0] ** 2 * x[3] - x[2], x[3] ** 2 - x[1]],
-    f_star=-0.25,
+    f_star=-0.25, x_opt=[2 ** (-1 / 3), 2 ** (-1 / 2), 2 ** (-11 / 12), 2 ** (-1 / 4)],
     notes=_NOT_UNIQUE.format("x* = (2^(-1/3), 2^(-1/2), +-2^(-11/12), +-2^(-1/4))"))
 _hs(41, [2, 2, 2, 2], lambda x, ops: 2 - x[0] * x[1] * x[2],
     eq=lambda x, ops: [x[0] + 2 * x[1] + 2 * x[2] - x[3]], lb=0, ub=[1, 1, 1, 2],
@@ -207,7 +213,9 @@ _hs(44, [0, 0, 0, 0],
                     - x[1] * x[3]),
     ineq=lambda x, ops: [8 - x[0] - 2 * x[1], 12 - 4 * x[0] - x[1], 12 - 3 * x[0] - 4 * x[1],
                          8 - 2 * x[2] - x[3], 8 - x[2] - 2 * x[3], 5 - x[2] - x[3]],
-    lb=0, f_star=-15.0, x_star=[0, 3, 0, 4], tags=("linear", "nonconvex"))
+    lb=0, f_star=-15.0, x_star=[0, 3, 0, 4], tags=("linear", "nonconvex"), f_local=(-13.0,),
+    notes="Indefinite bilinear objective with several local minimizers; from x0 IPOPT reaches "
+          "(3, 0, 4, 0), f = -13.")
 
 # ---------------------------------------------------------------- problems 45-56: n = 5..7
 _hs(45, [2, 2, 2, 2, 2], lambda x, ops: 2 - x[0] * x[1] * x[2] * x[3] * x[4] / 120,
@@ -238,24 +246,27 @@ _hs(50, [35, -31, 11, 5, -5],
                     + (x[3] - x[4]) ** 2),
     eq=lambda x, ops: [x[i] + 2 * x[i + 1] + 3 * x[i + 2] - 6 for i in range(3)],
     f_star=0.0, x_star=[1, 1, 1, 1, 1], tags=("linear",))
-_hs(51, [2.5, 0.5, 2, -1, 0.5],
-    lambda x, ops: ((x[0] - x[1]) ** 2 + (x[1] + x[2] - 2) ** 2 + (x[3] - 1) ** 2
-                    + (x[4] - 1) ** 2),
-    eq=lambda x, ops: [x[0] + 3 * x[1] - 4, x[2] + x[3] - 2 * x[4], x[1] - x[4]],
-    f_star=0.0, x_star=[1, 1, 1, 1, 1], tags=("linear",))
 
 
-def _hs52_f(x: Any, ops: Any) -> Any:
-    return (4 * x[0] - x[1]) ** 2 + (x[1] + x[2] - 2) ** 2 + (x[3] - 1) ** 2 + (x[4] - 1) ** 2
+def _hs5x_f(a: float) -> Any:
+    """Objective of problems 51, 53 (``a = 1``) and 52 (``a = 4``)."""
+    def f(x: Any, ops: Any) -> Any:
+        return (a * x[0] - x[1]) ** 2 + (x[1] + x[2] - 2) ** 2 + (x[3] - 1) ** 2 + (x[4] - 1) ** 2
+    return f
 
 
 def _hs52_eq(x: Any, ops: Any) -> list[Any]:
     return [x[0] + 3 * x[1], x[2] + x[3] - 2 * x[4], x[1] - x[4]]
 
 
-_hs(52, [2, 2, 2, 2, 2], _hs52_f, eq=_hs52_eq, f_star=1859 / 349,
+_hs(51, [2.5, 0.5, 2, -1, 0.5], _hs5x_f(1),
+    eq=lambda x, ops: [x[0] + 3 * x[1] - 4, x[2] + x[3] - 2 * x[4], x[1] - x[4]],
+    f_star=0.0, x_star=[1, 1, 1, 1, 1], tags=("linear",))
+
+
+_hs(52, [2, 2, 2, 2, 2], _hs5x_f(4), eq=_hs52_eq, f_star=1859 / 349,
     x_star=np.array([-33, 11, 180, -158, 11]) / 349, tags=("linear",))
-_hs(53, [2, 2, 2, 2, 2], _hs52_f, eq=_hs52_eq, lb=-10, ub=10, f_star=176 / 43,
+_hs(53, [2, 2, 2, 2, 2], _hs5x_f(1), eq=_hs52_eq, lb=-10, ub=10, f_star=176 / 43,
     x_star=np.array([-33, 11, 27, -5, 11]) / 43, tags=("linear",))
 _hs(55, [1, 2, 0, 0, 0, 2], lambda x, ops: x[0] + 2 * x[1] + 4 * x[4] + ops.exp(x[0] * x[3]),
     eq=lambda x, ops: [x[0] + 2 * x[1] + 5 * x[4] - 6, x[0] + x[1] + x[2] - 3,
@@ -263,8 +274,10 @@ _hs(55, [1, 2, 0, 0, 0, 2], lambda x, ops: x[0] + 2 * x[1] + 4 * x[4] + ops.exp(
                        x[2] + x[5] - 2],
     lb=0, ub=[1, INF, INF, 1, INF, INF],
     f_star=19 / 3, x_star=[0, 4 / 3, 5 / 3, 1, 2 / 3, 1 / 3], tags=("linear", "degenerate"),
+    f_local=(20 / 3,),
     notes="The six linear equalities have rank 5 (rows 2+3 = rows 4+5+6): LICQ fails "
-          "everywhere.")
+          "everywhere.  The feasible set is a segment whose other end, "
+          "(1, 5/3, 1/3, 0, 1/3, 5/3) with f = 20/3, is a local minimizer reached from x0.")
 _hs(56, [1, 1, 1, asin(sqrt(1 / 4.2)), asin(sqrt(1 / 4.2)), asin(sqrt(1 / 4.2)),
          asin(sqrt(5 / 7.2))],
     lambda x, ops: -x[0] * x[1] * x[2],
@@ -272,9 +285,8 @@ _hs(56, [1, 1, 1, asin(sqrt(1 / 4.2)), asin(sqrt(1 / 4.2)), asin(sqrt(1 / 4.2)),
                        x[2] - 4.2 * ops.sin(x[5]) ** 2,
                        x[0] + 2 * x[1] + 2 * x[2] - 7.2 * ops.sin(x[6]) ** 2],
     f_star=-3.456,
-    notes=_NOT_UNIQUE.format("the angles x4..x7 are determined up to sign and period; "
-                             "one minimizer is (2.4, 1.2, 1.2, asin(sqrt(4/7)), "
-                             "asin(sqrt(2/7)), asin(sqrt(2/7)), pi/2)"))
+    x_opt=[2.4, 1.2, 1.2, asin(sqrt(4 / 7)), asin(sqrt(2 / 7)), asin(sqrt(2 / 7)), pi / 2],
+    notes=_NOT_UNIQUE.format("the angles x4..x7 are determined up to sign and period"))
 
 # ---------------------------------------------------------------- problems 60-83
 _hs(60, [2, 2, 2], lambda x, ops: (x[0] - 1) ** 2 + (x[0] - x[1]) ** 2 + (x[1] - x[2]) ** 4,

@@ -1,0 +1,284 @@
+"""Per-robot DMPC controller: build the local problem, solve it with SQP, apply the failure policy,
+shift the plan (paper algorithm, steps 6 and 9-10).
+
+Each robot keeps a persistent local solver (by default a ``sqpkit.SQP``) and its previous result,
+which is passed as ``warm_start=`` so the Hessian approximation and the multipliers are reused;
+the shifted input sequence is the next initial guess.
+
+Failure policy: a local solve that does not converge (``success`` false, a non-finite answer, or
+an exception inside the solver) falls back to the shifted previous plan clipped to the bounds; the
+step is counted and flagged in the log (``fallback``, ``status``), and the run goes on.
+
+The solver is injectable: anything with ``solve(local_problem, warm_start) -> result`` where the
+result has ``x, success, status, message, nit, nfev`` works (:class:`SqpkitLocalSolver`, the
+default; :class:`SlsqpLocalSolver`, scipy's SLSQP on the same problem, for comparisons).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any, Callable, Optional, Protocol
+
+import numpy as np
+
+from .config import ScenarioConfig
+from .model import rollout
+from .problem import LocalProblem, build_local_problem
+
+__all__ = [
+    "LocalSolver",
+    "SqpkitLocalSolver",
+    "SlsqpLocalSolver",
+    "make_local_solver",
+    "StepOutcome",
+    "RobotController",
+    "shift_plan",
+]
+
+
+class LocalSolver(Protocol):
+    """What the controller needs from a local solver."""
+
+    def solve(self, lp: LocalProblem, warm_start: Any = None) -> Any:  # pragma: no cover
+        ...
+
+
+class SqpkitLocalSolver:
+    """A persistent ``sqpkit.SQP`` for one robot.
+
+    Parameters
+    ----------
+    qp_solver : str or None
+        sqpkit QP backend name (None: sqpkit's default).
+    hessian : {'bfgs', 'sr1', 'gauss-newton'}
+        ``'gauss-newton'`` runs sqpkit with ``hessian='exact'`` on the problem's Gauss-Newton
+        Hessian (the local problem then carries ``hess`` and zero constraint curvature).
+    tol : float
+        KKT tolerance.
+    max_iter : int
+        Iteration limit per solve.
+    max_time : float or None
+        Time limit per solve in [s].
+    options : dict, optional
+        Further ``sqpkit.SQP`` options.
+    """
+
+    def __init__(self, qp_solver=None, hessian="bfgs", tol=1e-6, max_iter=100, max_time=None,
+                 options: Optional[dict] = None):
+        import sqpkit
+
+        self.hessian = hessian
+        opts = dict(options or {})
+        opts.update(tol=tol, max_iter=max_iter, max_time=max_time)
+        self.sqp = sqpkit.SQP(
+            qp_solver=qp_solver,
+            hessian="exact" if hessian == "gauss-newton" else hessian,
+            **opts,
+        )
+
+    def solve(self, lp: LocalProblem, warm_start: Any = None) -> Any:
+        """Solve ``lp`` from ``lp.x0``, warm-started from a previous ``SQPResult``."""
+        return self.sqp.solve(lp.problem, lp.x0, warm_start=warm_start)
+
+
+@dataclass
+class _SlsqpResult:
+    x: np.ndarray
+    success: bool
+    status: str
+    message: str
+    nit: int
+    nfev: int
+
+
+class SlsqpLocalSolver:
+    """scipy's SLSQP on the same local problem (no warm start beyond the initial guess).
+
+    Parameters
+    ----------
+    tol : float
+        SLSQP's ``ftol``.
+    max_iter : int
+        Iteration limit.
+    """
+
+    def __init__(self, tol=1e-6, max_iter=100, **_ignored):
+        self.tol = tol
+        self.max_iter = max_iter
+
+    def solve(self, lp: LocalProblem, warm_start: Any = None) -> Any:
+        from scipy.optimize import minimize
+
+        kw = lp.scipy_kwargs()
+        r = minimize(method="SLSQP", tol=self.tol, options={"maxiter": self.max_iter}, **kw)
+        return _SlsqpResult(np.asarray(r.x), bool(r.success), f"slsqp:{r.status}", str(r.message),
+                            int(r.nit), int(r.nfev))
+
+
+def make_local_solver(cfg: ScenarioConfig, kind: str = "sqpkit") -> LocalSolver:
+    """A fresh local solver configured by ``cfg.solver`` (``kind``: 'sqpkit' or 'slsqp')."""
+    s = cfg.solver
+    if kind == "sqpkit":
+        return SqpkitLocalSolver(s.qp_solver, s.hessian, s.tol, s.max_iter, s.max_time)
+    if kind == "slsqp":
+        return SlsqpLocalSolver(tol=s.tol, max_iter=s.max_iter)
+    raise ValueError(f"kind={kind!r}; use 'sqpkit' or 'slsqp'.")
+
+
+def shift_plan(U: np.ndarray) -> np.ndarray:
+    """Shift an input sequence by one step, repeating the last input, shape (Np, 3)."""
+    out = np.empty_like(U)
+    out[:-1] = U[1:]
+    out[-1] = U[-1]
+    return out
+
+
+@dataclass
+class StepOutcome:
+    """What one robot did at one control step.
+
+    Attributes
+    ----------
+    u : ndarray, shape (3,)
+        Commanded input (before actuator noise) in [m/s, m/s, rad/s].
+    plan : ndarray, shape (Np, 3)
+        The input sequence used (optimised, or the fallback).
+    prediction : ndarray, shape (Np + 1, 3)
+        Predicted states under ``plan``.
+    success : bool
+        Whether the local SQP converged.
+    fallback : bool
+        True when the shifted previous plan was used.
+    status : str
+        Solver status name (``'SUCCESS'``, ``'MAX_ITER'`` ..., ``'EXCEPTION'``).
+    message : str
+        Solver message (or the exception text).
+    nit, nfev : int
+        SQP iterations and objective evaluations.
+    n_collision_rows : int
+        Collision rows in the local problem.
+    build_time, solve_time : float
+        Seconds spent building the problem and in the local solve.
+    """
+
+    u: np.ndarray
+    plan: np.ndarray
+    prediction: np.ndarray
+    success: bool
+    fallback: bool
+    status: str
+    message: str
+    nit: int
+    nfev: int
+    n_collision_rows: int
+    build_time: float
+    solve_time: float
+
+
+def _status_name(status: Any) -> str:
+    name = getattr(status, "name", None)
+    return str(name) if name is not None else str(status)
+
+
+class RobotController:
+    """The DMPC controller of one robot.
+
+    Parameters
+    ----------
+    robot : int
+        0-based robot index.
+    cfg : ScenarioConfig
+        The scenario (weights, bounds, horizon, controller and solver options).
+    solver : LocalSolver
+        A persistent local solver (one per robot).
+    U_init : ndarray, shape (Np, 3)
+        Initial input sequence (algorithm step 3).
+    avoid : bool
+        Whether this robot carries collision avoidance.
+    """
+
+    def __init__(self, robot: int, cfg: ScenarioConfig, solver: LocalSolver, U_init: np.ndarray,
+                 avoid: bool = True):
+        self.robot = robot
+        self.cfg = cfg
+        self.solver = solver
+        self.lower = cfg.bounds.lower
+        self.upper = cfg.bounds.upper
+        self.plan = np.clip(np.asarray(U_init, dtype=float), self.lower, self.upper)
+        self.weights = cfg.weights.matrices()
+        self.avoid = avoid and cfg.controller.collision != "off"
+        self.prev_result: Any = None
+        self.last_problem: Optional[LocalProblem] = None
+        self.failures = 0
+
+    def predict(self, x: np.ndarray) -> np.ndarray:
+        """Predicted states under the current plan (step 6), shape (Np + 1, 3)."""
+        return rollout(x, self.plan, self.cfg.Ts)
+
+    def build(self, x, reference, neighbours=(), neighbour_predictions=None,
+              consensus_offsets=None, others=None, other_robots=None) -> LocalProblem:
+        """The local problem at state ``x`` (see :func:`dmpc.problem.build_local_problem`)."""
+        cfg = self.cfg
+        return build_local_problem(
+            self.robot, x, self.plan, reference,
+            Ts=cfg.Ts, weights=self.weights, lower=self.lower, upper=self.upper,
+            neighbours=neighbours, neighbour_predictions=neighbour_predictions,
+            consensus_offsets=consensus_offsets,
+            others=others if self.avoid else None, other_robots=other_robots,
+            d_safe=cfg.d_safe, collision=cfg.controller.collision,
+            penalty_weight=cfg.controller.penalty_weight,
+            activation_margin=cfg.controller.activation_margin,
+            gradient=cfg.solver.gradient, hessian=cfg.solver.hessian,
+        )
+
+    def step(self, x, reference, **data) -> StepOutcome:
+        """Build and solve the local problem, apply the failure policy, shift the plan.
+
+        Parameters
+        ----------
+        x : ndarray, shape (3,)
+            Current state (step 5).
+        reference : ndarray, shape (Np + 1, 3)
+            The robot's reference over the horizon.
+        **data
+            ``neighbours``, ``neighbour_predictions``, ``consensus_offsets``, ``others``,
+            ``other_robots`` (see :meth:`build`).
+        """
+        t0 = time.perf_counter()
+        lp = self.build(x, reference, **data)
+        t1 = time.perf_counter()
+        res = None
+        try:
+            res = self.solver.solve(lp, warm_start=self.prev_result)
+            t2 = time.perf_counter()
+            xs = np.asarray(res.x, dtype=float)
+            ok = bool(res.success) and xs.shape == (lp.n,) and bool(np.all(np.isfinite(xs)))
+            status = _status_name(res.status)
+            message = str(getattr(res, "message", ""))
+            nit = int(getattr(res, "nit", 0))
+            nfev = int(getattr(res, "nfev", 0))
+        except Exception as exc:  # the run never crashes: count it, log it, fall back
+            t2 = time.perf_counter()
+            ok = False
+            status = "EXCEPTION"
+            message = f"{type(exc).__name__}: {exc}"
+            nit = nfev = 0
+        if ok:
+            U = np.clip(xs.reshape(lp.horizon, 3), self.lower, self.upper)
+            self.prev_result = res
+        else:
+            U = np.clip(self.plan, self.lower, self.upper)  # the shifted previous plan
+            self.prev_result = None
+            self.failures += 1
+        self.last_problem = lp
+        pred = rollout(x, U, self.cfg.Ts)
+        self.plan = shift_plan(U)
+        return StepOutcome(
+            u=U[0].copy(), plan=U, prediction=pred, success=ok, fallback=not ok, status=status,
+            message=message, nit=nit, nfev=nfev, n_collision_rows=int(lp.collision_steps.size),
+            build_time=t1 - t0, solve_time=t2 - t1,
+        )
+
+
+SolverFactory = Callable[[int, ScenarioConfig], LocalSolver]

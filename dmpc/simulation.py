@@ -1,0 +1,388 @@
+"""The closed-loop DMPC simulation: the paper's algorithm, steps 1-12, for all robots.
+
+Per control step k (time ``t = k Ts``):
+
+5. every robot reads its current state ``x_i(k)``;
+6. predicts its states with its current (shifted) input sequence;
+7. sends the prediction to the robots that listen to it along the graph (and broadcasts it for
+   collision avoidance: every robot keeps away from the predictions of *all* other robots sent at
+   this step, not only its graph neighbours, for safety);
+8. receives its neighbours' predictions;
+9. solves its local SQP (:class:`~dmpc.controller.RobotController`);
+10. applies the first input (plus actuator noise);
+11. its state is updated by the discrete model eq. (14) (plus a state disturbance);
+and the plan is shifted as the next warm start.
+
+Exchange order: ``'synchronous'`` (default) - all robots use what their neighbours sent at this
+step; ``'gauss-seidel'`` - robots solve one after the other in graph order (leader first) and a
+robot's fresh optimised prediction replaces what it sent, for the robots solving after it.
+
+Noise: the applied input is ``u + w_u`` and the state update is ``f(x, u + w_u) + w_x`` with
+Gaussian ``w_u``, ``w_x`` of the configured standard deviations per component. All randomness
+comes from one ``numpy.random.SeedSequence(seed)`` spawned per robot and per source (state,
+input), so the same seed gives an identical run.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Optional
+
+import numpy as np
+
+from .config import ScenarioConfig
+from .controller import LocalSolver, RobotController, make_local_solver
+from .formation import Formation
+from .model import discrete_step, wrap_angle
+from .reference import body_velocity
+
+__all__ = ["Simulation", "SimulationResult", "run", "make_rngs"]
+
+
+def make_rngs(seed: Optional[int], n_robots: int) -> tuple[list, list, int]:
+    """Per-robot generators for the state and input noise from one SeedSequence.
+
+    Returns
+    -------
+    state_rngs, input_rngs : list of numpy.random.Generator
+        One per robot.
+    entropy : int
+        The SeedSequence's entropy (equals ``seed`` when given), to reproduce the run.
+    """
+    ss = np.random.SeedSequence(seed)
+    per_robot = ss.spawn(n_robots)
+    state, inp = [], []
+    for child in per_robot:
+        s_state, s_input = child.spawn(2)
+        state.append(np.random.default_rng(s_state))
+        inp.append(np.random.default_rng(s_input))
+    return state, inp, int(ss.entropy)  # type: ignore[arg-type]
+
+
+@dataclass
+class SimulationResult:
+    """Arrays of a run (robots 0-based along axis 1), its configuration and metrics.
+
+    Attributes
+    ----------
+    config : ScenarioConfig
+    time : ndarray, shape (T + 1,)
+        Sample times in [s].
+    states : ndarray, shape (T + 1, M, 3)
+        True states ``[m, m, rad]`` (heading continuous).
+    inputs : ndarray, shape (T, M, 3)
+        Commanded inputs (first element of each plan) ``[m/s, m/s, rad/s]``.
+    applied_inputs : ndarray, shape (T, M, 3)
+        Inputs including actuator noise.
+    references : ndarray, shape (T + 1, M, 3)
+        Each robot's reference pose (the formation slot of the leader's reference).
+    formation_error : ndarray, shape (T + 1, M)
+        ``||p_i - (p_L + R(theta_L)(d_i - d_L))||`` w.r.t. the *actual* leader, in [m].
+    tracking_error : ndarray, shape (T + 1, M)
+        Position error w.r.t. the robot's reference, in [m].
+    min_distance : ndarray, shape (T + 1,)
+        Smallest distance over all pairs at each sample, in [m].
+    solve_time, build_time : ndarray, shape (T, M)
+        Seconds in the local SQP solve and in building the local problem.
+    sqp_iterations, nfev, collision_rows : ndarray of int, shape (T, M)
+    status : ndarray of str, shape (T, M)
+        Solver status per robot-step.
+    fallback : ndarray of bool, shape (T, M)
+        True where the shifted previous plan was used (failure policy).
+    predictions : ndarray, shape (T, M, Np + 1, 3), optional
+        Predicted states of each plan (kept when ``keep_predictions``).
+    wall_time : float
+        Seconds of the whole run.
+    seed_entropy : int
+        Entropy of the run's SeedSequence.
+    """
+
+    config: ScenarioConfig
+    time: np.ndarray
+    states: np.ndarray
+    inputs: np.ndarray
+    applied_inputs: np.ndarray
+    references: np.ndarray
+    formation_error: np.ndarray
+    tracking_error: np.ndarray
+    min_distance: np.ndarray
+    solve_time: np.ndarray
+    build_time: np.ndarray
+    sqp_iterations: np.ndarray
+    nfev: np.ndarray
+    collision_rows: np.ndarray
+    status: np.ndarray
+    fallback: np.ndarray
+    wall_time: float
+    seed_entropy: int
+    leader: int = 0
+    messages: list = field(default_factory=list)
+    predictions: Optional[np.ndarray] = None
+    _metrics: Optional[dict] = field(default=None, repr=False)
+
+    @property
+    def n_robots(self) -> int:
+        return self.states.shape[1]
+
+    @property
+    def steps(self) -> int:
+        return self.inputs.shape[0]
+
+    @property
+    def metrics(self) -> dict:
+        """The metrics dict (see :func:`dmpc.metrics.compute_metrics`)."""
+        if self._metrics is None:
+            from .metrics import compute_metrics
+
+            self._metrics = compute_metrics(self)
+        return self._metrics
+
+    # ------------------------------------------------------------------ output
+    def log_arrays(self) -> dict[str, np.ndarray]:
+        """The per-step log as named arrays (what ``log.npz`` holds)."""
+        return {
+            "time": self.time,
+            "states": self.states,
+            "inputs": self.inputs,
+            "applied_inputs": self.applied_inputs,
+            "references": self.references,
+            "formation_error": self.formation_error,
+            "tracking_error": self.tracking_error,
+            "min_distance": self.min_distance,
+            "solve_time": self.solve_time,
+            "build_time": self.build_time,
+            "sqp_iterations": self.sqp_iterations,
+            "nfev": self.nfev,
+            "collision_rows": self.collision_rows,
+            "status": self.status.astype("U32"),
+            "fallback": self.fallback,
+        }
+
+    def write_csv(self, path) -> None:
+        """Per robot-step log as CSV (one row per control step and robot, robots 1-based)."""
+        T, M = self.steps, self.n_robots
+        cols = ["time_s", "robot", "x_m", "y_m", "theta_rad", "vx_mps", "vy_mps", "omega_radps",
+                "x_ref_m", "y_ref_m", "theta_ref_rad", "formation_error_m", "tracking_error_m",
+                "solve_time_ms", "sqp_iterations", "status", "fallback"]
+        lines = [",".join(cols)]
+        for k in range(T):
+            for i in range(M):
+                s, u, r = self.states[k, i], self.inputs[k, i], self.references[k, i]
+                lines.append(
+                    f"{self.time[k]:.4f},{i + 1},{s[0]:.9g},{s[1]:.9g},{s[2]:.9g},"
+                    f"{u[0]:.9g},{u[1]:.9g},{u[2]:.9g},{r[0]:.9g},{r[1]:.9g},{r[2]:.9g},"
+                    f"{self.formation_error[k, i]:.9g},{self.tracking_error[k, i]:.9g},"
+                    f"{1e3 * self.solve_time[k, i]:.4f},{self.sqp_iterations[k, i]},"
+                    f"{self.status[k, i]},{int(self.fallback[k, i])}"
+                )
+        Path(path).write_text("\n".join(lines) + "\n")
+
+    def save(self, out_dir, plots: bool = True, gif: bool = False) -> Path:
+        """Write ``metrics.json``, ``config.json``, ``log.npz``, ``log.csv`` (and the figures).
+
+        Parameters
+        ----------
+        out_dir : path
+            Folder (created if needed).
+        plots : bool
+            Also write the PNG figures (needs matplotlib).
+        gif : bool
+            Also write ``animation.gif``.
+        """
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "metrics.json").write_text(json.dumps(self.metrics, indent=2) + "\n")
+        (out / "config.json").write_text(json.dumps(self.config.to_dict(), indent=2) + "\n")
+        np.savez_compressed(out / "log.npz", **self.log_arrays())
+        self.write_csv(out / "log.csv")
+        if plots:
+            from . import plots as _plots
+
+            _plots.save_figures(self, out, gif=gif)
+        return out
+
+
+class Simulation:
+    """A closed-loop run of the leader-follower DMPC.
+
+    Parameters
+    ----------
+    cfg : ScenarioConfig
+        The scenario.
+    solver_factory : callable, optional
+        ``solver_factory(robot, cfg) -> LocalSolver``; default a persistent ``sqpkit.SQP`` per
+        robot (:class:`~dmpc.controller.SqpkitLocalSolver`).
+    keep_predictions : bool
+        Store every robot's predicted states at every step in the result.
+    """
+
+    def __init__(self, cfg: ScenarioConfig,
+                 solver_factory: Optional[Callable[[int, ScenarioConfig], LocalSolver]] = None,
+                 keep_predictions: bool = False):
+        self.cfg = cfg
+        self.graph = cfg.build_graph()
+        self.formation: Formation = cfg.formation.build()
+        self.reference = cfg.reference.build()
+        self.keep_predictions = keep_predictions
+        factory = solver_factory or (lambda i, c: make_local_solver(c))
+        self.leader = self.graph.leader
+        M, Np, Ts = cfg.n_robots, cfg.horizon, cfg.Ts
+        self.initial_states = self._initial_states()
+        self.controllers = []
+        for i in range(M):
+            U0 = self._initial_guess(i)
+            avoid = i != self.leader or cfg.controller.leader_avoids
+            self.controllers.append(RobotController(i, cfg, factory(i, cfg), U0, avoid=avoid))
+        self._k = np.arange(Np + 1) * Ts
+        # consensus offsets depend only on (i, j); the leader heading changes with time
+        self._pairs = {i: self.graph.neighbours(i) for i in range(M)}
+
+    # ------------------------------------------------------------------ set-up
+    def _initial_states(self) -> np.ndarray:
+        cfg = self.cfg
+        lead_pose = self.reference.pose(0.0)
+        des = self.formation.desired_poses(lead_pose, self.leader)
+        return des + np.array(cfg.formation.initial_offsets)
+
+    def _initial_guess(self, i: int) -> np.ndarray:
+        """Algorithm step 3: the feed-forward of robot i's reference (or zeros)."""
+        cfg = self.cfg
+        if cfg.controller.initial_guess == "zeros":
+            return np.zeros((cfg.horizon, 3))
+        t = np.arange(cfg.horizon) * cfg.Ts
+        L = self.reference.pose(t)
+        Lv = self.reference.velocity(t)
+        pose = self.formation.desired_poses(L, self.leader)[:, i]
+        rate = self.formation.desired_rates(L, Lv, self.leader)[:, i]
+        return body_velocity(pose, rate)
+
+    def references_at(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """Leader reference (Np + 1, 3) over the horizon from time ``t`` [s], and every robot's
+        reference (M, Np + 1, 3)."""
+        L = self.reference.pose(t + self._k)
+        refs = self.formation.desired_poses(L, self.leader).transpose(1, 0, 2)
+        return L, refs
+
+    # ------------------------------------------------------------------ the loop
+    def run(self, progress: bool | Any = False) -> SimulationResult:
+        """Run the closed loop for ``cfg.duration`` seconds.
+
+        Parameters
+        ----------
+        progress : bool or str
+            Show a tqdm progress bar (a string is used as its description).
+        """
+        cfg = self.cfg
+        M, Np, Ts, T = cfg.n_robots, cfg.horizon, cfg.Ts, cfg.steps
+        noise = cfg.noise
+        s_rng, u_rng, entropy = make_rngs(cfg.seed, M)
+        s_std = np.array(noise.state_std) if noise.enabled else np.zeros(3)
+        u_std = np.array(noise.input_std) if noise.enabled else np.zeros(3)
+        gauss_seidel = cfg.controller.exchange == "gauss-seidel"
+        order = self.graph.order() if gauss_seidel else tuple(range(M))
+
+        times = np.arange(T + 1) * Ts
+        X = np.empty((T + 1, M, 3))
+        X[0] = self.initial_states
+        U = np.zeros((T, M, 3))
+        Uap = np.zeros((T, M, 3))
+        REF = np.empty((T + 1, M, 3))
+        solve_t = np.zeros((T, M))
+        build_t = np.zeros((T, M))
+        nit = np.zeros((T, M), dtype=int)
+        nfev = np.zeros((T, M), dtype=int)
+        nrows = np.zeros((T, M), dtype=int)
+        status = np.empty((T, M), dtype=object)
+        fallback = np.zeros((T, M), dtype=bool)
+        preds_log = np.empty((T, M, Np + 1, 3)) if self.keep_predictions else None
+        messages: list = []
+
+        steps_iter: Any = range(T)
+        bar = None
+        if progress:
+            try:
+                from tqdm import tqdm
+
+                desc = progress if isinstance(progress, str) else cfg.name
+                bar = tqdm(total=T, desc=desc, unit="step", leave=True)
+            except ImportError:  # pragma: no cover - tqdm is a dmpc extra
+                bar = None
+
+        wall0 = time.perf_counter()
+        for k in steps_iter:
+            t = times[k]
+            x = X[k]
+            L, refs = self.references_at(t)
+            REF[k] = refs[:, 0]
+            # steps 6-8: predict with the current plans and exchange
+            preds = np.stack([c.predict(x[i]) for i, c in enumerate(self.controllers)])
+            for i in order:
+                ctrl = self.controllers[i]
+                nb = self._pairs[i]
+                data: dict[str, Any] = {}
+                if nb:
+                    data["neighbours"] = nb
+                    data["neighbour_predictions"] = preds[list(nb)]
+                    data["consensus_offsets"] = np.stack(
+                        [self.formation.relative_offset(i, j, L[:, 2]) for j in nb])
+                if ctrl.avoid:
+                    others = [j for j in range(M) if j != i]
+                    data["others"] = preds[others]
+                    data["other_robots"] = others
+                out = ctrl.step(x[i], refs[i], **data)
+                if gauss_seidel:
+                    preds[i] = out.prediction
+                U[k, i] = out.u
+                solve_t[k, i] = out.solve_time
+                build_t[k, i] = out.build_time
+                nit[k, i] = out.nit
+                nfev[k, i] = out.nfev
+                nrows[k, i] = out.n_collision_rows
+                status[k, i] = out.status
+                fallback[k, i] = out.fallback
+                if out.fallback and len(messages) < 100:
+                    messages.append({"time": float(t), "robot": i + 1, "status": out.status,
+                                     "message": out.message[:300]})
+                if preds_log is not None:
+                    preds_log[k, i] = out.prediction
+            # steps 10-11: apply the first inputs with actuator noise, update the states
+            for i in range(M):
+                Uap[k, i] = U[k, i] + u_std * u_rng[i].standard_normal(3)
+                X[k + 1, i] = discrete_step(x[i], Uap[k, i], Ts) + s_std * s_rng[i].standard_normal(3)
+            if bar is not None:
+                bar.update(1)
+                if k % 20 == 0:
+                    fe = self.formation.errors(X[k + 1], self.leader)
+                    bar.set_postfix(form_err=f"{fe.max():.3f}m", fails=int(fallback.sum()))
+        wall = time.perf_counter() - wall0
+        if bar is not None:
+            bar.close()
+        L_end, refs_end = self.references_at(times[T])
+        REF[T] = refs_end[:, 0]
+
+        form_err = self.formation.errors(X, self.leader)
+        track_err = np.linalg.norm(X[..., :2] - REF[..., :2], axis=-1)
+        iu, ju = np.triu_indices(M, 1)
+        dmin = np.linalg.norm(X[:, iu, :2] - X[:, ju, :2], axis=-1).min(axis=1) if M > 1 \
+            else np.full(T + 1, np.inf)
+        return SimulationResult(
+            config=cfg, time=times, states=X, inputs=U, applied_inputs=Uap, references=REF,
+            formation_error=form_err, tracking_error=track_err, min_distance=dmin,
+            solve_time=solve_t, build_time=build_t, sqp_iterations=nit, nfev=nfev,
+            collision_rows=nrows, status=status.astype(str), fallback=fallback, wall_time=wall,
+            seed_entropy=entropy, leader=self.leader, messages=messages, predictions=preds_log,
+        )
+
+
+def run(cfg: ScenarioConfig, progress: bool | Any = False,
+        solver_factory: Optional[Callable[[int, ScenarioConfig], LocalSolver]] = None,
+        keep_predictions: bool = False) -> SimulationResult:
+    """Build a :class:`Simulation` for ``cfg`` and run it (see :meth:`Simulation.run`)."""
+    return Simulation(cfg, solver_factory=solver_factory, keep_predictions=keep_predictions).run(
+        progress=progress)
+
+
+_ = wrap_angle  # re-exported for users of this module's namespace
