@@ -36,7 +36,7 @@ import numpy as np
 from .config import ScenarioConfig
 from .controller import LocalSolver, RobotController, make_local_solver
 from .formation import Formation
-from .model import discrete_step, wrap_angle
+from .model import discrete_step
 from .reference import body_velocity
 
 __all__ = ["Simulation", "SimulationResult", "run", "make_rngs"]
@@ -384,5 +384,3 @@ def run(cfg: ScenarioConfig, progress: bool | Any = False,
     return Simulation(cfg, solver_factory=solver_factory, keep_predictions=keep_predictions).run(
         progress=progress)
 
-
-_ = wrap_angle  # re-exported for users of this module's namespace

@@ -91,7 +91,11 @@ class HessianApproximation(abc.ABC):
             if yy > 0:
                 self.B = (yy / sy) * np.eye(s.size)
         self._first = False
+        B_old = self.B
         what = self._update(s, y)
+        if what != "skipped" and not np.all(np.isfinite(self.B)):  # overflow on a tiny step
+            self.B = B_old
+            what = "skipped"
         if what == "skipped":
             self.n_skipped += 1
         else:

@@ -22,7 +22,7 @@ from scipy.optimize import OptimizeResult
 from .derivatives import Evaluator
 from .exceptions import ProblemDefinitionError, SQPError
 from .hessian import BFGS, SR1, HessianApproximation, convexify
-from .kkt import kkt_residuals, scaled_violation
+from .kkt import kkt_residuals
 from .linesearch import armijo_backtracking
 from .merit import L1Merit, l1_violation
 from .problem import Problem
@@ -283,6 +283,34 @@ class _Run:
     def _lagrangian_grad(self, g: np.ndarray, J: np.ndarray, lam: np.ndarray) -> np.ndarray:
         return g - J.T @ lam if J.size else g.copy()
 
+    def _report(self, nit: int, f: float, k: dict[str, float], stepped: tuple, mu: float,
+                history: list[dict[str, Any]]) -> bool:
+        """Iteration table, history and callback after a step; True if the callback stops."""
+        sub, ls, step_norm = stepped
+        opt = self.opt
+        maxcv = k["feasibility"]
+        if opt.verbose:
+            print(f"{nit:4d} {f:14.7e} {maxcv:9.2e} {k['scaled_stationarity']:9.2e} "
+                  f"{step_norm:9.2e} {ls.alpha:8.2e} {mu:9.2e} {1e3 * sub.time:7.2f} "
+                  f"{sub.backend}{' elastic' if sub.elastic else ''}{' soc' if ls.soc else ''}")
+        if opt.history:
+            history.append({
+                "nit": nit, "f": f, "maxcv": maxcv, "optimality": k["scaled_stationarity"],
+                "step_norm": step_norm, "alpha": ls.alpha, "penalty": mu, "qp_time": sub.time,
+                "qp_solver": sub.backend, "elastic": sub.elastic, "soc": ls.soc,
+            })
+        if self.cb is None:
+            return False
+        try:
+            if _callback_style(self.cb) == "result":
+                self.cb(OptimizeResult(x=ls.x.copy(), fun=f, nit=nit, maxcv=maxcv,
+                                       optimality=k["scaled_stationarity"]))
+            else:
+                self.cb(ls.x.copy())
+        except StopIteration:
+            return True
+        return False
+
     # -- the loop --------------------------------------------------------------------------------
     def run(self) -> SQPResult:
         opt, ev, problem = self.opt, self.ev, self.problem
@@ -313,8 +341,6 @@ class _Run:
         best: tuple | None = None
         status = Status.MAX_ITER
         nit = 0
-        alpha = 0.0
-        step_norm = 0.0
         if opt.verbose:
             print(f"{'iter':>4} {'f':>14} {'maxcv':>9} {'optim':>9} {'step':>9} {'alpha':>8} "
                   f"{'penalty':>9} {'qp ms':>7} qp")
@@ -326,17 +352,21 @@ class _Run:
             return (k["scaled_stationarity"] <= opt.tol and k["scaled_complementarity"] <= opt.tol
                     and k["feasibility_scaled"] <= opt.constraint_tol)
 
-        def record_best() -> None:
+        def record_best(k: dict[str, float]) -> None:
             nonlocal best
-            _, viol = scaled_violation(c, cl, cu, x, lb, ub)
+            viol = k["feasibility_scaled"]
             key = (0, f) if viol <= opt.constraint_tol else (1, viol)
             if best is None or key < best[0]:
                 best = (key, x.copy(), f, g.copy(), c.copy(), J.copy(), lam.copy(), z.copy())
 
         last_backend = ""
+        stepped = None  # (sub, ls) of the step just taken, reported once the new KKT is known
         while True:
             k = kkt_now()
-            record_best()
+            record_best(k)
+            if stepped is not None and self._report(nit, f, k, stepped, merit.mu, history):
+                status = Status.CALLBACK_STOP
+                break
             if converged(k):
                 status = Status.SUCCESS
                 break
@@ -378,8 +408,7 @@ class _Run:
             lin_v = sub.lin_violation
             if sub.elastic and v > 0 and (v - lin_v) <= 1e-10 * max(1.0, v) \
                     and rho >= ELASTIC_WEIGHT_MAX:
-                _, viol = scaled_violation(c, cl, cu, x, lb, ub)
-                if viol > opt.constraint_tol:
+                if k["feasibility_scaled"] > opt.constraint_tol:
                     status = Status.INFEASIBLE
                     break
             if sub.elastic:
@@ -424,7 +453,6 @@ class _Run:
                 lam, z = sub.lam, sub.z
                 nit += 1
                 break
-            alpha = ls.alpha
             x_new = ls.x
             # -- new point, Hessian update ------------------------------------------------------
             f_new, g_new, c_new, J_new = self._eval_all(x_new)
@@ -440,30 +468,7 @@ class _Run:
             d_prev = x_new - x
             x, f, g, c, J = x_new, f_new, g_new, c_new, J_new
             nit += 1
-            maxcv = scaled_violation(c, cl, cu, x, lb, ub)[0]
-            k = kkt_now()
-            if opt.verbose:
-                print(f"{nit:4d} {f:14.7e} {maxcv:9.2e} {k['scaled_stationarity']:9.2e} "
-                      f"{step_norm:9.2e} {alpha:8.2e} {merit.mu:9.2e} {1e3 * sub.time:7.2f} "
-                      f"{sub.backend}{' elastic' if sub.elastic else ''}{' soc' if ls.soc else ''}")
-            if opt.history:
-                history.append({
-                    "nit": nit, "f": f, "maxcv": maxcv, "optimality": k["scaled_stationarity"],
-                    "step_norm": step_norm, "alpha": alpha, "penalty": merit.mu,
-                    "qp_time": sub.time, "qp_solver": sub.backend, "elastic": sub.elastic,
-                    "soc": ls.soc,
-                })
-            if self.cb is not None:
-                try:
-                    if _callback_style(self.cb) == "result":
-                        self.cb(OptimizeResult(x=x.copy(), fun=f, nit=nit, maxcv=maxcv,
-                                               optimality=k["scaled_stationarity"]))
-                    else:
-                        self.cb(x.copy())
-                except StopIteration:
-                    record_best()
-                    status = Status.CALLBACK_STOP
-                    break
+            stepped = (sub, ls, step_norm)
 
         # -- result ------------------------------------------------------------------------------
         if status is not Status.SUCCESS and best is not None and not np.array_equal(best[1], x):

@@ -89,24 +89,18 @@ class QPBackend(abc.ABC):
 def _side_residuals(
     mult: np.ndarray, val: np.ndarray, lo: np.ndarray, up: np.ndarray
 ) -> tuple[float, float]:
-    """(primal violation, complementarity incl. wrong signs) of ``lo <= val <= up``."""
-    prim = float(np.max(np.maximum(lo - val, val - up), initial=0.0))
-    pos = mult > 0
-    neg = mult < 0
-    # a multiplier pushing on an infinite side is a sign error: count it whole
-    slack_lo = np.where(np.isfinite(lo), val - lo, np.inf)
-    slack_up = np.where(np.isfinite(up), up - val, np.inf)
-    comp_lo = np.where(pos, mult * np.minimum(np.abs(slack_lo), 1e300), 0.0)
-    comp_up = np.where(neg, -mult * np.minimum(np.abs(slack_up), 1e300), 0.0)
-    wrong = np.where(pos & ~np.isfinite(lo), mult, 0.0) + np.where(neg & ~np.isfinite(up), -mult, 0.0)
-    comp = float(
-        max(
-            np.max(np.where(np.isfinite(slack_lo), comp_lo, 0.0), initial=0.0),
-            np.max(np.where(np.isfinite(slack_up), comp_up, 0.0), initial=0.0),
-            np.max(wrong, initial=0.0),
-        )
-    )
-    return prim, comp
+    """(primal violation, complementarity) of ``lo <= val <= up`` with signed multipliers.
+
+    A positive multiplier acts on the lower side, a negative one on the upper side; the
+    complementarity is ``max |mult_i| * slack_i`` on that side, and a multiplier acting on an
+    infinite side (a sign error) counts as ``|mult_i|``.
+    """
+    if mult.size == 0:
+        return 0.0, 0.0
+    prim = max(float(np.max(np.maximum(lo - val, val - up))), 0.0)
+    slack = np.abs(np.where(mult > 0, val - lo, up - val))
+    slack[np.isinf(slack)] = 1.0
+    return prim, float(np.max(np.abs(mult) * slack))
 
 
 def check_answer(qp: QPData, ans: QPAnswer) -> QPAnswer:

@@ -1,0 +1,123 @@
+"""Metrics of a run (what ``metrics.json`` holds).
+
+Formation and tracking metrics leave out the transient (``metrics_skip`` seconds, default 5);
+distances, solve times and iteration counts cover the whole run. Lengths in [m], times in the
+unit named by the key (``_ms``, ``_s``).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+__all__ = ["compute_metrics", "METRIC_KEYS"]
+
+METRIC_KEYS = (
+    "scenario", "horizon", "steps", "formation_rms", "formation_max", "tracking_rms_leader",
+    "min_distance", "solve_time_ms", "sqp_iterations", "failures", "wall_time_s",
+)
+"""Keys every ``metrics.json`` has (more are added)."""
+
+
+def _stats(a: np.ndarray, keys=("median", "p95", "max")) -> dict[str, float]:
+    a = np.asarray(a, dtype=float).ravel()
+    if a.size == 0:
+        return {k: float("nan") for k in keys}
+    f = {"median": np.median, "mean": np.mean, "max": np.max, "min": np.min,
+         "p95": lambda v: np.percentile(v, 95)}
+    return {k: float(f[k](a)) for k in keys}
+
+
+def compute_metrics(result: Any) -> dict:
+    """Metrics dict of a :class:`~dmpc.simulation.SimulationResult`.
+
+    Keys
+    ----
+    scenario, horizon, steps, n_robots, Ts_s, duration_s, seed, noise, hessian, gradient,
+    qp_solver, collision, exchange :
+        What was run.
+    formation_rms, formation_max : dict robot -> [m]
+        Per follower (robots numbered from 1), after the transient; formation error measured
+        against the actual leader pose.
+    formation_final_max : [m]
+        Largest follower formation error at the final sample.
+    tracking_rms_leader, tracking_max_leader : [m]
+        Leader position error w.r.t. its reference, after the transient.
+    min_distance : [m]
+        Over all pairs and all samples; ``min_distance_pair`` and ``min_distance_time_s`` say
+        where; ``d_safe`` repeats the requirement.
+    solve_time_ms : {median, p95, max, mean}
+        Local SQP solve time per robot-step, all robots and steps.
+    step_time_ms : {median, p95, max}
+        Problem build + solve per robot-step.
+    sqp_iterations : {median, max, mean}
+    failures : int
+        Robot-steps that fell back to the shifted previous plan; ``failures_by_status`` counts
+        them per solver status.
+    wall_time_s : float
+        Whole run.
+    """
+    cfg = result.config
+    t = result.time
+    M = result.n_robots
+    lead = result.leader
+    after = t >= cfg.metrics_skip - 1e-9
+    fe = result.formation_error[after]
+    followers = [i for i in range(M) if i != lead]
+    f_rms = {str(i + 1): float(np.sqrt(np.mean(fe[:, i] ** 2))) for i in followers}
+    f_max = {str(i + 1): float(np.max(fe[:, i])) for i in followers}
+    te = result.tracking_error[after, lead]
+    dm = result.min_distance
+    kmin = int(np.argmin(dm)) if dm.size else 0
+    X = result.states[kmin]
+    pair = None
+    if M > 1:
+        iu, ju = np.triu_indices(M, 1)
+        dd = np.linalg.norm(X[iu, :2] - X[ju, :2], axis=-1)
+        p = int(np.argmin(dd))
+        pair = [int(iu[p]) + 1, int(ju[p]) + 1]
+    fb = result.fallback
+    statuses, counts = np.unique(result.status[fb], return_counts=True) if fb.any() else ([], [])
+    step_time = result.solve_time + result.build_time
+    return {
+        "scenario": cfg.name,
+        "horizon": cfg.horizon,
+        "steps": int(result.steps),
+        "n_robots": M,
+        "Ts_s": cfg.Ts,
+        "duration_s": float(t[-1]),
+        "seed": cfg.seed,
+        "seed_entropy": int(result.seed_entropy),
+        "noise": bool(cfg.noise.enabled),
+        "hessian": cfg.solver.hessian,
+        "gradient": cfg.solver.gradient,
+        "qp_solver": cfg.solver.qp_solver or "default",
+        "collision": cfg.controller.collision,
+        "exchange": cfg.controller.exchange,
+        "metrics_skip_s": cfg.metrics_skip,
+        "formation_rms": f_rms,
+        "formation_max": f_max,
+        "formation_rms_mean": float(np.mean(list(f_rms.values()))) if f_rms else 0.0,
+        "formation_final_max": float(np.max(result.formation_error[-1])),
+        "tracking_rms_leader": float(np.sqrt(np.mean(te**2))),
+        "tracking_max_leader": float(np.max(te)),
+        "min_distance": float(dm.min()) if dm.size else float("inf"),
+        "min_distance_pair": pair,
+        "min_distance_time_s": float(t[kmin]),
+        "d_safe": cfg.d_safe,
+        "solve_time_ms": _stats(1e3 * result.solve_time, ("median", "p95", "max", "mean")),
+        "step_time_ms": _stats(1e3 * step_time),
+        "sqp_iterations": {
+            "median": float(np.median(result.sqp_iterations)),
+            "max": int(np.max(result.sqp_iterations)),
+            "mean": float(np.mean(result.sqp_iterations)),
+        },
+        "failures": int(fb.sum()),
+        "failures_by_status": {str(s): int(c) for s, c in zip(statuses, counts)},
+        "collision_rows": {
+            "mean": float(np.mean(result.collision_rows)),
+            "max": int(np.max(result.collision_rows)),
+        },
+        "wall_time_s": float(result.wall_time),
+    }
