@@ -23,9 +23,9 @@ from typing import Optional
 
 import numpy as np
 
-from .model import rollout, rollout_sensitivity
+from .model import _mask, _rollout_parts, _sensitivity, rollout
 
-__all__ = ["Rollout", "LocalCost", "CollisionConstraint"]
+__all__ = ["Rollout", "WeightStructure", "LocalCost", "CollisionConstraint"]
 
 
 def _wrap(a):
@@ -33,16 +33,15 @@ def _wrap(a):
 
 
 class _Eval:
-    """Cached quantities at one point ``x``."""
+    """Cached quantities at one point ``x``: inputs, states, ``E = Ts exp(i theta)``, ``z``."""
 
-    __slots__ = ("U", "X", "c", "s", "S")
+    __slots__ = ("U", "X", "E", "z", "S")
 
-    def __init__(self, U, X):
+    def __init__(self, U, X, E, z):
         self.U = U
         self.X = X
-        th = X[:-1, 2]
-        self.c = np.cos(th)
-        self.s = np.sin(th)
+        self.E = E
+        self.z = z
         self.S = None
 
 
@@ -77,11 +76,10 @@ class Rollout:
 
     def at(self, x) -> _Eval:
         """Rollout at ``x`` (cached: recomputed only when ``x`` changes)."""
-        x = np.asarray(x, dtype=float)
-        key = x.tobytes()
+        key = x.tobytes() if isinstance(x, np.ndarray) else np.asarray(x, dtype=float).tobytes()
         if key != self._key:
-            U = x.reshape(self.Np, 3).copy()
-            self._ev = _Eval(U, rollout(self.x0, U, self.Ts))
+            U = np.array(x, dtype=float).reshape(self.Np, 3)
+            self._ev = _Eval(U, *_rollout_parts(self.x0, U, self.Ts))
             self._key = key
             self.n_rollouts += 1
         return self._ev  # type: ignore[return-value]
@@ -98,7 +96,7 @@ class Rollout:
                 h = self.fd_step
                 base = ev.X
                 S = np.empty((self.Np + 1, 3, self.n))
-                xf = np.asarray(x, dtype=float).copy()
+                xf = np.array(x, dtype=float)
                 for j in range(self.n):
                     xj = xf[j]
                     xf[j] = xj + h
@@ -106,8 +104,62 @@ class Rollout:
                     xf[j] = xj
                 ev.S = S
             else:
-                ev.S = rollout_sensitivity(self.x0, ev.U, self.Ts, ev.X)
+                ev.S = _sensitivity(ev.E, ev.z, self.Ts, self.Np)
         return ev.S
+
+
+class WeightStructure:
+    """Weights of a :class:`LocalCost` and what is derived from them once (reusable per step).
+
+    Parameters
+    ----------
+    W : ndarray, shape (T, Np + 1, 3, 3)
+        Weight of each term at each step.
+    R : ndarray, shape (3, 3)
+        Effort weight.
+    Np : int
+        Horizon in steps.
+    """
+
+    def __init__(self, W, R, Np: int):
+        W = np.array(W, dtype=float)
+        W.setflags(write=False)
+        self.W = W
+        self.R = np.array(R, dtype=float)
+        off = W.copy()
+        off[..., [0, 1, 2], [0, 1, 2]] = 0.0
+        self.diag = not np.any(off)
+        self.Wd = np.ascontiguousarray(np.diagonal(W, axis1=-2, axis2=-1)) if self.diag else None
+        self.Wsum = W.sum(axis=0)  # (K, 3, 3): Gauss-Newton curvature of the states
+        R_off = self.R - np.diag(np.diag(self.R))
+        self.Rdiag = None if np.any(R_off) else np.diag(self.R).copy()
+        self.R2 = self.R + self.R.T
+        self.Hu = np.kron(np.eye(Np), self.R2)
+        # Gauss-Newton: H = 2 S^T blockdiag(Wsum_k) S (+ 2 kron(I, R))
+        self.wflat = 2.0 * np.diagonal(self.Wsum, axis1=-2, axis2=-1).reshape(-1) if self.diag else None
+        self.W2 = None if self.diag else 2.0 * self.Wsum
+
+    @classmethod
+    def tracking_consensus(cls, Q, Qc, R, Qf, Np: int, n_neighbours: int) -> "WeightStructure":
+        """Tracking term (``Q`` for k < Np, ``Qf`` at Np) and ``n_neighbours`` consensus terms
+        (``Qc`` for k < Np, zero at Np), cached on the weights' values."""
+        key = (np.asarray(Q, float).tobytes(), np.asarray(Qc, float).tobytes(),
+               np.asarray(R, float).tobytes(), np.asarray(Qf, float).tobytes(), int(Np),
+               int(n_neighbours))
+        st = _STRUCTURES.get(key)
+        if st is None:
+            W = np.zeros((1 + n_neighbours, Np + 1, 3, 3))
+            W[0, :Np] = Q
+            W[0, Np] = Qf
+            W[1:, :Np] = Qc  # the paper's consensus sum runs over k = 0..Np-1
+            st = cls(W, R, Np)
+            if len(_STRUCTURES) > 64:
+                _STRUCTURES.clear()
+            _STRUCTURES[key] = st
+        return st
+
+
+_STRUCTURES: dict = {}
 
 
 class LocalCost:
@@ -119,8 +171,9 @@ class LocalCost:
         The robot's cached rollout.
     targets : ndarray, shape (T, Np + 1, 3)
         Target state of each term at each step ``[m, m, rad]``.
-    weights : ndarray, shape (T, Np + 1, 3, 3)
-        Symmetric positive semi-definite weight of each term at each step (zero to switch off).
+    weights : ndarray, shape (T, Np + 1, 3, 3), or WeightStructure
+        Symmetric positive semi-definite weight of each term at each step (zero to switch off),
+        or a precomputed :class:`WeightStructure` (then ``R`` is ignored).
     R : ndarray, shape (3, 3)
         Input weight of the effort term ``u^T R u`` (``[1/(m/s)^2]`` and ``[1/(rad/s)^2]``).
     others : ndarray, shape (m, 2), optional
@@ -146,16 +199,20 @@ class LocalCost:
     ):
         self.rollout = rollout
         self.targets = np.asarray(targets, dtype=float)
-        self.weights = np.asarray(weights, dtype=float)
-        self.R = np.asarray(R, dtype=float)
-        self.R2 = self.R + self.R.T
-        self.Wsum = self.weights.sum(axis=0)  # (K, 3, 3), Gauss-Newton curvature of the states
         self.n = rollout.n
-        self._Hu = np.kron(np.eye(rollout.Np), self.R2)
+        st = weights if isinstance(weights, WeightStructure) else WeightStructure(weights, R, rollout.Np)
+        self.structure = st
+        self.weights = st.W
+        self.R = st.R
+        self.Wsum = st.Wsum
+        self._diag, self._Wd, self._wflat, self._W2 = st.diag, st.Wd, st.wflat, st.W2
+        self._Rdiag, self._R2, self._Hu = st.Rdiag, st.R2, st.Hu
         if others is None or len(others) == 0 or penalty_weight <= 0:
             self.others = None
+            self.other_steps = np.zeros(0, dtype=int)
         else:
             self.others = np.asarray(others, dtype=float).reshape(-1, 2)
+            self._oc = self.others[:, 0] + 1j * self.others[:, 1]
             self.other_steps = np.asarray(other_steps, dtype=int)
         self.d_safe = float(d_safe)
         self.penalty_weight = float(penalty_weight)
@@ -167,58 +224,82 @@ class LocalCost:
     # ------------------------------------------------------------------ value
     def _state_terms(self, x):
         """Value of the state terms and ``dJ/dX`` (K, 3) at ``x`` (cached)."""
-        key = np.asarray(x, dtype=float).tobytes()
+        ev = self.rollout.at(x)
+        key = self.rollout._key
         if key == self._gkey:
             return self._f, self._gX, self._pen
-        ev = self.rollout.at(x)
-        X = ev.X
-        e = X[None, :, :] - self.targets
-        e[..., 2] = _wrap(e[..., 2])
-        We = np.matmul(self.weights, e[..., None])[..., 0]  # (T, K, 3)
-        f = float(np.sum(e * We))
-        gX = 2.0 * We.sum(axis=0)
+        e = ev.X - self.targets  # (T, K, 3)
+        h = e[..., 2]
+        h += np.pi
+        np.mod(h, 2.0 * np.pi, out=h)
+        h -= np.pi
+        if self._diag:
+            We = self._Wd * e
+        else:
+            We = np.matmul(self.weights, e[..., None])[..., 0]
+        f = float(np.vdot(e, We))
+        gX = We.sum(axis=0)
+        gX *= 2.0
         pen = None
         if self.others is not None:
             k = self.other_steps
-            d = X[k, :2] - self.others
-            dist = np.sqrt(np.sum(d * d, axis=1))
+            d = ev.z[k] - self._oc
+            dist = np.abs(d)
             viol = np.maximum(self.d_safe - dist, 0.0)
             f += self.penalty_weight * float(viol @ viol)
             act = viol > 0
             if np.any(act):
-                safe = np.where(act, dist, 1.0)
-                nrm = d / safe[:, None]  # unit direction, (m, 2)
-                g = -2.0 * self.penalty_weight * (viol[:, None] * nrm)
-                np.add.at(gX[:, :2], k, g)
-                pen = (k[act], nrm[act])
+                nrm = d[act] / dist[act]  # unit direction (complex)
+                g = (-2.0 * self.penalty_weight) * viol[act] * nrm
+                np.add.at(gX[:, 0], k[act], g.real)
+                np.add.at(gX[:, 1], k[act], g.imag)
+                pen = (k[act], np.stack((nrm.real, nrm.imag), axis=1))
         self._f, self._gX, self._pen, self._gkey = f, gX, pen, key
         return f, gX, pen
+
+    def _effort(self, U) -> float:
+        if self._Rdiag is not None:
+            return float(np.vdot(U * self._Rdiag, U))
+        return float(np.vdot(U @ self.R, U))
 
     def fun(self, x) -> float:
         """Cost ``J(U)`` (dimensionless weighted sum of squares)."""
         f, _, _ = self._state_terms(x)
-        U = self.rollout.at(x).U
-        return f + float(np.sum((U @ self.R) * U))
+        return f + self._effort(self.rollout._ev.U)  # type: ignore[union-attr]
 
     # ------------------------------------------------------------------ gradient (adjoint)
     def jac(self, x) -> np.ndarray:
-        """Exact gradient ``dJ/dU`` by the adjoint (reverse accumulation) of the rollout, (n,)."""
+        """Exact gradient ``dJ/dU`` by the adjoint (reverse accumulation) of the rollout, (n,).
+
+        With ``g_k = dJ/dx_k + i dJ/dy_k`` and the reverse sums over k > m of ``g_k``
+        (``G_m``), ``conj(g_k) z_k`` (``H_m``) and ``dJ/dtheta_k`` (``Th_m``)::
+
+            dJ/dvx_m    = Re(conj(G_m) E_m)
+            dJ/dvy_m    = -Im(conj(G_m) E_m)
+            dJ/domega_m = -Ts Im(H_m - conj(G_m) z_{m+1}) + Ts Th_m
+
+        plus the effort term ``2 R u_m``.
+        """
         _, gX, _ = self._state_terms(x)
-        ev = self.rollout.at(x)
-        U, c, s, Ts = ev.U, ev.c, ev.s, self.rollout.Ts
-        # Gp[m] = sum_{k >= m+1} dJ/dp_k : the costate of the positions
-        Gp = np.cumsum(gX[:0:-1, :2], axis=0)[::-1]
-        g = np.empty_like(U)
-        g[:, 0] = Ts * (c * Gp[:, 0] + s * Gp[:, 1])
-        g[:, 1] = Ts * (-s * Gp[:, 0] + c * Gp[:, 1])
-        # total derivative w.r.t. theta_k, k = 1..Np (theta_k moves all later positions)
-        Dth = gX[1:, 2].copy()
-        qx = -s[1:] * U[1:, 0] - c[1:] * U[1:, 1]
-        qy = c[1:] * U[1:, 0] - s[1:] * U[1:, 1]
-        Dth[:-1] += Ts * (qx * Gp[1:, 0] + qy * Gp[1:, 1])
-        g[:, 2] = Ts * np.cumsum(Dth[::-1])[::-1]
-        g += U @ self.R2
-        return g.ravel()
+        ev = self.rollout._ev
+        U, E, z, Ts = ev.U, ev.E, ev.z, self.rollout.Ts  # type: ignore[union-attr]
+        g = gX[1:, 0] + 1j * gX[1:, 1]
+        A = np.empty((g.size, 3), dtype=complex)
+        A[:, 0] = g
+        A[:, 1] = np.conj(g) * z[1:]
+        A[:, 2] = gX[1:, 2]
+        C = np.cumsum(A[::-1], axis=0)[::-1]
+        cG = np.conj(C[:, 0])
+        P = cG * E
+        out = np.empty_like(U)
+        out[:, 0] = P.real
+        out[:, 1] = -P.imag
+        out[:, 2] = Ts * (C[:, 2].real - (C[:, 1] - cG * z[1:]).imag)
+        if self._Rdiag is not None:
+            out += (2.0 * self._Rdiag) * U
+        else:
+            out += U @ self._R2
+        return out.ravel()
 
     def fun_and_jac(self, x):
         """``(J, dJ/dU)`` in one call (for ``jac=True`` style interfaces)."""
@@ -228,19 +309,22 @@ class LocalCost:
     def hess_gn(self, x) -> np.ndarray:
         """Gauss-Newton Hessian ``2 J_r^T J_r`` of the sum of squares, shape (n, n).
 
-        Exact for the effort term; for the state terms it drops the curvature of the rollout.
+        Exact for the effort term; for the state terms it drops the curvature of the rollout
+        (and of the heading wrap, which is piecewise linear).
         """
         S = self.rollout.sensitivity(x)
-        WS = np.matmul(self.Wsum, S)  # (K, 3, n)
-        H = np.tensordot(S, WS, axes=([0, 1], [0, 1]))
-        H *= 2.0
+        S2 = S.reshape(-1, self.n)
+        if self._diag:
+            H = S2.T @ (self._wflat[:, None] * S2)
+        else:
+            H = np.tensordot(S, np.matmul(self._W2, S), axes=([0, 1], [0, 1]))
         H += self._Hu
         if self.others is not None:
             _, _, pen = self._state_terms(x)
             if pen is not None:
                 k, nrm = pen
-                Jr = np.einsum("ma,man->mn", nrm, S[k, :2, :])
-                H += 2.0 * self.penalty_weight * (Jr.T @ Jr)
+                Jr = nrm[:, 0:1] * S[k, 0, :] + nrm[:, 1:2] * S[k, 1, :]
+                H += (2.0 * self.penalty_weight) * (Jr.T @ Jr)
         return H
 
 
@@ -264,21 +348,38 @@ class CollisionConstraint:
     def __init__(self, rollout: Rollout, others, steps, d_safe: float, robots=None):
         self.rollout = rollout
         self.others = np.asarray(others, dtype=float).reshape(-1, 2)
+        self._oc = self.others[:, 0] + 1j * self.others[:, 1]
         self.steps = np.asarray(steps, dtype=int)
         self.d_safe = float(d_safe)
         self.robots = None if robots is None else np.asarray(robots, dtype=int)
         self.m = self.steps.size
+        self._M = _mask(rollout.Np)[self.steps]  # (m, Np): input m' < step k of the row
+        self._ds2 = self.d_safe**2
 
     def fun(self, x) -> np.ndarray:
         """Constraint values in [m^2], shape (m,); feasible when ``>= 0``."""
-        d = self.rollout.at(x).X[self.steps, :2] - self.others
-        return np.sum(d * d, axis=1) - self.d_safe**2
+        d = self.rollout.at(x).z[self.steps] - self._oc
+        return d.real**2 + d.imag**2 - self._ds2
 
     def jac(self, x) -> np.ndarray:
-        """Analytic Jacobian through the rollout, shape (m, n)."""
-        d = self.rollout.at(x).X[self.steps, :2] - self.others
-        S = self.rollout.sensitivity(x)[self.steps, :2, :]
-        return 2.0 * np.einsum("ma,man->mn", d, S)
+        """Analytic Jacobian through the rollout, shape (m, n).
+
+        ``dc/dvx_m = 2 Re(conj(d) E_m)``, ``dc/dvy_m = -2 Im(conj(d) E_m)``,
+        ``dc/domega_m = -2 Ts Im(conj(d) (z_k - z_{m+1}))`` for ``m < k``, with
+        ``d = z_k - p_hat_j(k)``.
+        """
+        ev = self.rollout.at(x)
+        z = ev.z
+        zk = z[self.steps]
+        cd = np.conj(zk - self._oc)[:, None] * self._M
+        P = cd * ev.E
+        Q = cd * (zk[:, None] - z[None, 1:])
+        J = np.empty((self.m, self.rollout.Np, 3))
+        J[:, :, 0] = P.real
+        J[:, :, 1] = -P.imag
+        J[:, :, 2] = -self.rollout.Ts * Q.imag
+        J *= 2.0
+        return J.reshape(self.m, -1)
 
     def hess_zero(self, x, v) -> np.ndarray:
         """Zero constraint curvature (Gauss-Newton ignores it), shape (n, n)."""
@@ -286,5 +387,4 @@ class CollisionConstraint:
 
     def distances(self, x) -> np.ndarray:
         """Predicted distances of the rows in [m], shape (m,)."""
-        d = self.rollout.at(x).X[self.steps, :2] - self.others
-        return np.sqrt(np.sum(d * d, axis=1))
+        return np.abs(self.rollout.at(x).z[self.steps] - self._oc)

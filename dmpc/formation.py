@@ -130,10 +130,13 @@ class Formation:
         out[..., 2] = self.heading_offsets[i] - self.heading_offsets[j]
         return out
 
-    def errors(self, states, leader: int = 0) -> np.ndarray:
-        """Formation position error of every robot w.r.t. the *actual* leader pose.
+    def errors(self, states, leader: int = 0, heading=None) -> np.ndarray:
+        """Formation position error of every robot w.r.t. the *actual* leader position.
 
-        ``e_i = || p_i - (p_L + R2(theta_L)(d_i - d_L)) ||`` in [m] (zero for the leader).
+        ``e_i = || p_i - (p_L + R2(psi)(d_i - d_L)) ||`` in [m] (zero for the leader), where the
+        frame heading ``psi`` is ``heading`` when given (the simulation passes the leader's
+        *reference* heading, the frame the controller builds the V in) or else the leader's
+        actual heading.
 
         Parameters
         ----------
@@ -141,11 +144,16 @@ class Formation:
             Robot states ``[m, m, rad]``.
         leader : int
             0-based index of the leader.
+        heading : array_like, shape (...), optional
+            Heading in [rad] of the formation frame.
 
         Returns
         -------
         ndarray, shape (..., M)
         """
         X = np.asarray(states, dtype=float)
-        des = self.desired_poses(X[..., leader, :], leader)
+        L = X[..., leader, :].copy()
+        if heading is not None:
+            L[..., 2] = heading
+        des = self.desired_poses(L, leader)
         return np.linalg.norm(X[..., :2] - des[..., :2], axis=-1)

@@ -38,8 +38,11 @@ def compute_metrics(result: Any) -> dict:
     qp_solver, collision, exchange :
         What was run.
     formation_rms, formation_max : dict robot -> [m]
-        Per follower (robots numbered from 1), after the transient; formation error measured
-        against the actual leader pose.
+        Per follower (robots numbered from 1), after the transient: distance from the robot's
+        slot in the V placed at the actual leader position, oriented by the leader's reference
+        heading (see :class:`~dmpc.simulation.SimulationResult`).
+    formation_rms_actual_heading : dict robot -> [m]
+        The same with the V oriented by the leader's actual heading.
     formation_final_max : [m]
         Largest follower formation error at the final sample.
     tracking_rms_leader, tracking_max_leader : [m]
@@ -64,6 +67,7 @@ def compute_metrics(result: Any) -> dict:
     lead = result.leader
     after = t >= cfg.metrics_skip - 1e-9
     fe = result.formation_error[after]
+    fea = result.formation_error_actual_heading[after]
     followers = [i for i in range(M) if i != lead]
     f_rms = {str(i + 1): float(np.sqrt(np.mean(fe[:, i] ** 2))) for i in followers}
     f_max = {str(i + 1): float(np.max(fe[:, i])) for i in followers}
@@ -100,6 +104,9 @@ def compute_metrics(result: Any) -> dict:
         "formation_max": f_max,
         "formation_rms_mean": float(np.mean(list(f_rms.values()))) if f_rms else 0.0,
         "formation_final_max": float(np.max(result.formation_error[-1])),
+        "formation_rms_actual_heading": {
+            str(i + 1): float(np.sqrt(np.mean(fea[:, i] ** 2))) for i in followers
+        },
         "tracking_rms_leader": float(np.sqrt(np.mean(te**2))),
         "tracking_max_leader": float(np.max(te)),
         "min_distance": float(dm.min()) if dm.size else float("inf"),

@@ -145,7 +145,8 @@ def rollout(x0, U, Ts):
 
     With ``theta_k = theta_0 + Ts * sum_{m<k} omega_m`` the positions are a cumulative sum,
     ``p_k = p_0 + Ts * sum_{m<k} R2(theta_m) v_m`` (R2 the planar rotation), which is exactly the
-    recursion of eq. (14).
+    recursion of eq. (14). Positions are handled as complex numbers ``z = x + i y`` internally,
+    so that ``R2(theta) v = exp(i theta) (vx + i vy)``.
 
     Parameters
     ----------
@@ -161,25 +162,49 @@ def rollout(x0, U, Ts):
     ndarray, shape (Np + 1, 3)
         States ``x(0) = x0, x(1), ..., x(Np)``.
     """
-    x0 = np.asarray(x0, dtype=float)
     U = np.asarray(U, dtype=float).reshape(-1, 3)
-    Np = U.shape[0]
-    X = np.empty((Np + 1, 3))
-    X[0] = x0
-    np.cumsum(U[:, 2], out=X[1:, 2])
-    X[1:, 2] *= Ts
-    X[1:, 2] += x0[2]
-    th = X[:-1, 2]
-    c, s = np.cos(th), np.sin(th)
-    np.cumsum(c * U[:, 0] - s * U[:, 1], out=X[1:, 0])
-    np.cumsum(s * U[:, 0] + c * U[:, 1], out=X[1:, 1])
-    X[1:, :2] *= Ts
-    X[1:, :2] += x0[:2]
-    return X
+    return _rollout_parts(np.asarray(x0, dtype=float), U, float(Ts))[0]
+
+
+def _rollout_parts(x0: np.ndarray, U: np.ndarray, Ts: float):
+    """Rollout and its by-products: ``X (K, 3)``, ``E = Ts exp(i theta_m) (Np,)``, ``z (K,)``."""
+    K = U.shape[0] + 1
+    X = np.empty((K, 3))
+    th = X[:, 2]
+    th[0] = 0.0
+    np.cumsum(U[:, 2], out=th[1:])
+    th *= Ts
+    th += x0[2]
+    E = np.exp(1j * th[:-1])
+    E *= Ts
+    z = np.empty(K, dtype=complex)
+    z[0] = 0.0
+    np.cumsum(E * (U[:, 0] + 1j * U[:, 1]), out=z[1:])
+    z += complex(x0[0], x0[1])
+    X[:, 0] = z.real
+    X[:, 1] = z.imag
+    return X, E, z
+
+
+_MASKS: dict = {}
+
+
+def _mask(Np: int) -> np.ndarray:
+    """``M[k, m] = 1.0 if m < k`` for k = 0..Np, m = 0..Np-1 (cached per Np)."""
+    M = _MASKS.get(Np)
+    if M is None:
+        M = (np.arange(Np)[None, :] < np.arange(Np + 1)[:, None]).astype(float)
+        M.setflags(write=False)
+        _MASKS[Np] = M
+    return M
 
 
 def rollout_sensitivity(x0, U, Ts, X=None):
     """Derivative of the rollout with respect to the input sequence, in closed form.
+
+    With ``z = x + i y`` and ``E_m = Ts exp(i theta_m)``: ``dz_k/dvx_m = E_m``,
+    ``dz_k/dvy_m = i E_m``, ``dz_k/domega_m = i Ts (z_k - z_{m+1})`` and
+    ``dtheta_k/domega_m = Ts``, all for ``m < k`` (zero otherwise).
 
     Parameters
     ----------
@@ -189,8 +214,8 @@ def rollout_sensitivity(x0, U, Ts, X=None):
         Input sequence (robot frame).
     Ts : float
         Sampling time in [s].
-    X : ndarray, shape (Np + 1, 3), optional
-        The rollout, if already computed.
+    X : ignored
+        Kept for backward compatibility.
 
     Returns
     -------
@@ -198,21 +223,21 @@ def rollout_sensitivity(x0, U, Ts, X=None):
         ``S[k, a, 3*m + b] = d x_a(k) / d u_b(m)``; zero for ``m >= k``.
     """
     U = np.asarray(U, dtype=float).reshape(-1, 3)
-    Np = U.shape[0]
-    if X is None:
-        X = rollout(x0, U, Ts)
-    th = X[:-1, 2]
-    c, s = np.cos(th), np.sin(th)
-    # q_m = dR2/dtheta(theta_m) v_m, and its cumulative sum Qcum_k = sum_{l<k} q_l
-    q = np.stack((-s * U[:, 0] - c * U[:, 1], c * U[:, 0] - s * U[:, 1]), axis=1)
-    Qcum = np.zeros((Np + 1, 2))
-    np.cumsum(q, axis=0, out=Qcum[1:])
-    mask = np.arange(Np)[None, :] < np.arange(Np + 1)[:, None]  # (k, m): m < k
+    _, E, z = _rollout_parts(np.asarray(x0, dtype=float), U, float(Ts))
+    return _sensitivity(E, z, float(Ts), U.shape[0])
+
+
+def _sensitivity(E: np.ndarray, z: np.ndarray, Ts: float, Np: int) -> np.ndarray:
+    M = _mask(Np)
     S = np.zeros((Np + 1, 3, Np, 3))
-    R2 = np.stack((np.stack((c, -s), axis=1), np.stack((s, c), axis=1)), axis=1)  # (m, a, b)
-    S[:, :2, :, :2] = Ts * mask[:, None, :, None] * R2.transpose(1, 0, 2)[None]
-    # dp_k / domega_m = Ts^2 (Qcum_k - Qcum_{m+1}) for m < k
-    dpw = Ts * Ts * (Qcum[:, None, :] - Qcum[None, 1:, :]) * mask[:, :, None]  # (k, m, a)
-    S[:, :2, :, 2] = dpw.transpose(0, 2, 1)
-    S[:, 2, :, 2] = Ts * mask
+    P = M * E
+    S[:, 0, :, 0] = P.real
+    S[:, 1, :, 0] = P.imag
+    S[:, 0, :, 1] = -P.imag
+    S[:, 1, :, 1] = P.real
+    D = (z[:, None] - z[None, 1:]) * M
+    D *= 1j * Ts
+    S[:, 0, :, 2] = D.real
+    S[:, 1, :, 2] = D.imag
+    S[:, 2, :, 2] = Ts * M
     return S.reshape(Np + 1, 3, Np * 3)

@@ -31,7 +31,7 @@ from typing import Any, Optional, Sequence
 
 import numpy as np
 
-from .cost import CollisionConstraint, LocalCost, Rollout
+from .cost import CollisionConstraint, LocalCost, Rollout, WeightStructure
 
 __all__ = ["LocalProblem", "build_local_problem", "collision_rows"]
 
@@ -324,10 +324,7 @@ def build_local_problem(
     targets = np.empty((1 + nj, K, 3))
     targets[0] = reference
     targets[1:] = preds + offs
-    W = np.zeros((1 + nj, K, 3, 3))
-    W[0, :Np] = Q
-    W[0, Np] = Qf
-    W[1:, :Np] = Qc  # the paper's consensus sum runs over k = 0..Np-1
+    W = WeightStructure.tracking_consensus(Q, Qc, R, Qf, Np, nj)
 
     # collision rows inside the activation radius
     if others is not None and collision != "off" and len(others):

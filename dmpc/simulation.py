@@ -80,7 +80,13 @@ class SimulationResult:
     references : ndarray, shape (T + 1, M, 3)
         Each robot's reference pose (the formation slot of the leader's reference).
     formation_error : ndarray, shape (T + 1, M)
-        ``||p_i - (p_L + R(theta_L)(d_i - d_L))||`` w.r.t. the *actual* leader, in [m].
+        ``||p_i - (p_L + R2(theta_L,ref)(d_i - d_L))||`` in [m]: the distance of robot i from
+        its slot in the V placed at the *actual* leader position and oriented by the leader's
+        *reference* heading (the frame the controller builds the V in, see
+        :mod:`dmpc.formation`).
+    formation_error_actual_heading : ndarray, shape (T + 1, M)
+        The same with the V oriented by the leader's *actual* heading (it also contains the
+        leader's heading error times the offset length).
     tracking_error : ndarray, shape (T + 1, M)
         Position error w.r.t. the robot's reference, in [m].
     min_distance : ndarray, shape (T + 1,)
@@ -107,6 +113,7 @@ class SimulationResult:
     applied_inputs: np.ndarray
     references: np.ndarray
     formation_error: np.ndarray
+    formation_error_actual_heading: np.ndarray
     tracking_error: np.ndarray
     min_distance: np.ndarray
     solve_time: np.ndarray
@@ -150,6 +157,7 @@ class SimulationResult:
             "applied_inputs": self.applied_inputs,
             "references": self.references,
             "formation_error": self.formation_error,
+            "formation_error_actual_heading": self.formation_error_actual_heading,
             "tracking_error": self.tracking_error,
             "min_distance": self.min_distance,
             "solve_time": self.solve_time,
@@ -227,20 +235,27 @@ class Simulation:
         self.formation: Formation = cfg.formation.build()
         self.reference = cfg.reference.build()
         self.keep_predictions = keep_predictions
-        factory = solver_factory or (lambda i, c: make_local_solver(c))
+        self._factory = solver_factory or (lambda i, c: make_local_solver(c))
         self.leader = self.graph.leader
         M, Np, Ts = cfg.n_robots, cfg.horizon, cfg.Ts
         self.initial_states = self._initial_states()
-        self.controllers = []
-        for i in range(M):
-            U0 = self._initial_guess(i)
-            avoid = i != self.leader or cfg.controller.leader_avoids
-            self.controllers.append(RobotController(i, cfg, factory(i, cfg), U0, avoid=avoid))
+        self.controllers: list[RobotController] = []
+        self.reset()  # builds the controllers now, so a bad solver option raises here
         self._k = np.arange(Np + 1) * Ts
         # consensus offsets depend only on (i, j); the leader heading changes with time
         self._pairs = {i: self.graph.neighbours(i) for i in range(M)}
 
     # ------------------------------------------------------------------ set-up
+    def reset(self) -> None:
+        """Fresh controllers (initial guesses, new local solvers): algorithm steps 1-3."""
+        cfg = self.cfg
+        self.controllers = []
+        for i in range(cfg.n_robots):
+            U0 = self._initial_guess(i)
+            avoid = i != self.leader or cfg.controller.leader_avoids
+            self.controllers.append(RobotController(i, cfg, self._factory(i, cfg), U0, avoid=avoid))
+        self._ran = False
+
     def _initial_states(self) -> np.ndarray:
         cfg = self.cfg
         lead_pose = self.reference.pose(0.0)
@@ -276,6 +291,9 @@ class Simulation:
             Show a tqdm progress bar (a string is used as its description).
         """
         cfg = self.cfg
+        if self._ran:
+            self.reset()
+        self._ran = True
         M, Np, Ts, T = cfg.n_robots, cfg.horizon, cfg.Ts, cfg.steps
         noise = cfg.noise
         s_rng, u_rng, entropy = make_rngs(cfg.seed, M)
@@ -355,7 +373,7 @@ class Simulation:
             if bar is not None:
                 bar.update(1)
                 if k % 20 == 0:
-                    fe = self.formation.errors(X[k + 1], self.leader)
+                    fe = self.formation.errors(X[k + 1], self.leader, heading=L[1, 2])
                     bar.set_postfix(form_err=f"{fe.max():.3f}m", fails=int(fallback.sum()))
         wall = time.perf_counter() - wall0
         if bar is not None:
@@ -363,14 +381,16 @@ class Simulation:
         L_end, refs_end = self.references_at(times[T])
         REF[T] = refs_end[:, 0]
 
-        form_err = self.formation.errors(X, self.leader)
+        form_err = self.formation.errors(X, self.leader, heading=REF[:, self.leader, 2])
+        form_err_act = self.formation.errors(X, self.leader)
         track_err = np.linalg.norm(X[..., :2] - REF[..., :2], axis=-1)
         iu, ju = np.triu_indices(M, 1)
         dmin = np.linalg.norm(X[:, iu, :2] - X[:, ju, :2], axis=-1).min(axis=1) if M > 1 \
             else np.full(T + 1, np.inf)
         return SimulationResult(
             config=cfg, time=times, states=X, inputs=U, applied_inputs=Uap, references=REF,
-            formation_error=form_err, tracking_error=track_err, min_distance=dmin,
+            formation_error=form_err, formation_error_actual_heading=form_err_act,
+            tracking_error=track_err, min_distance=dmin,
             solve_time=solve_t, build_time=build_t, sqp_iterations=nit, nfev=nfev,
             collision_rows=nrows, status=status.astype(str), fallback=fallback, wall_time=wall,
             seed_entropy=entropy, leader=self.leader, messages=messages, predictions=preds_log,

@@ -1,7 +1,11 @@
 """The l1 merit function ``phi(x; mu) = f(x) + mu * ||violation(x)||_1`` and its penalty update.
 
 References: Nocedal & Wright (2006), section 18.3 (eq. 18.27 merit, eq. 18.29 directional
-derivative, eq. 18.36 penalty rule).
+derivative, eq. 18.36 penalty rule); Powell (1978), "A fast algorithm for nonlinearly
+constrained optimization calculations", eq. (4.4): the penalty may come down to the mean of its
+old value and the current requirement, so that one early step with huge multipliers (from a
+poor initial Hessian) does not leave the merit function dominated by the violation for the rest
+of the run.
 """
 
 from __future__ import annotations
@@ -32,8 +36,9 @@ class L1Merit:
         Initial penalty ``mu`` (> 0).
     """
 
-    def __init__(self, penalty: float = 1.0):
+    def __init__(self, penalty: float = 1.0, mu_min: float = 1e-6):
         self.mu = float(penalty)
+        self.mu_min = mu_min
 
     def value(self, f: float, v: float) -> float:
         """``f + mu * v``; ``inf`` when either is not finite."""
@@ -49,7 +54,7 @@ class L1Merit:
         lin_v: float,
         lam: np.ndarray,
     ) -> float:
-        """Raise ``mu`` so that ``d`` is a descent direction of the merit function.
+        """Set ``mu`` so that ``d`` is a descent direction of the merit function.
 
         ``mu`` must exceed the largest multiplier (exactness of the l1 penalty, N&W Theorem 17.3)
         and satisfy N&W eq. (18.36) with the predicted violation decrease ``v - lin_v``.
@@ -62,6 +67,9 @@ class L1Merit:
             need = max(need, (float(g @ d) + 0.5 * sigma * dBd) / ((1.0 - PENALTY_RHO) * dv))
         if self.mu < need:
             self.mu = PENALTY_MARGIN * need
+        else:  # Powell's rule: relax towards what is needed now
+            self.mu = max(PENALTY_MARGIN * need, 0.5 * (self.mu + PENALTY_MARGIN * need),
+                          self.mu_min)
         return self.mu
 
     def directional_derivative(self, g: np.ndarray, d: np.ndarray, v: float, lin_v: float) -> float:

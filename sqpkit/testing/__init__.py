@@ -19,6 +19,7 @@ from __future__ import annotations
 
 from . import classic, hs  # noqa: F401  (registers the problems)
 from .catalogue import (
+    DERIVED_TAGS,
     INF,
     KNOWN_TAGS,
     NUMPY_OPS,
@@ -33,6 +34,7 @@ from .catalogue import (
 )
 
 __all__ = [
+    "DERIVED_TAGS",
     "INF",
     "KNOWN_TAGS",
     "NUMPY_OPS",

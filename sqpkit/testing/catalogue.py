@@ -26,7 +26,9 @@ from typing import Any
 import numpy as np
 
 __all__ = [
+    "DERIVED_TAGS",
     "INF",
+    "KNOWN_TAGS",
     "NUMPY_OPS",
     "PROBLEMS",
     "STRUCTURE_TAGS",
@@ -48,8 +50,12 @@ NUMPY_OPS = types.SimpleNamespace(
     atan=np.arctan, asin=np.arcsin, tanh=np.tanh,
 )
 
-#: Tags derived from the problem's structure (set automatically, never by hand).
+#: Tags describing the constraint structure.  ``'bounds'`` means "has a finite bound" (bound-only
+#: problems: ``select('bounds', exclude={'equality', 'inequality'})``).
 STRUCTURE_TAGS = frozenset({"unconstrained", "bounds", "equality", "inequality", "mixed"})
+
+#: Tags set automatically from the data (never passed by hand).
+DERIVED_TAGS = STRUCTURE_TAGS | {"x0_outside_bounds", "multimodal"}
 
 #: Every tag in use; :func:`register` rejects others so that typos cannot hide a problem.
 KNOWN_TAGS = STRUCTURE_TAGS | {
@@ -135,15 +141,16 @@ class TestProblem:
     x_opt : array_like or None
         One known minimizer attaining ``f_star``; defaults to ``x_star``, given separately when
         the minimizer is not unique.
-    f_local : tuple of float
-        Objective values of other local minimizers, documented or verified, that solvers started
-        at ``x0`` are known to reach (IPOPT does).  A run ending there found a local solution, not
-        a wrong one; such problems are tagged ``'multimodal'``.
+    x_local : sequence of array_like
+        Other (non-global) local minimizers that solvers started at ``x0`` are known to reach
+        (IPOPT or SLSQP do).  A run ending at one found a local solution, not a wrong one; such
+        problems are tagged ``'multimodal'``, and :attr:`f_local` gives the values.
     lam_star : mapping or None
         Known multipliers: keys among ``'eq'``, ``'ineq'``, ``'z'`` (bounds), in the sign
         convention of the module docstring.
     tags : iterable of str
-        Descriptive tags; the structural ones (:data:`STRUCTURE_TAGS`) are added automatically.
+        Descriptive tags (:data:`KNOWN_TAGS`); those in :data:`DERIVED_TAGS` are added
+        automatically.
     source : str
         Literature reference.
     feasible : bool
@@ -165,7 +172,7 @@ class TestProblem:
     f_star: float = float("nan")
     x_star: np.ndarray | None = None
     x_opt: np.ndarray | None = None
-    f_local: tuple[float, ...] = ()
+    x_local: tuple[np.ndarray, ...] = ()
     lam_star: Mapping[str, np.ndarray] | None = None
     tags: frozenset[str] = frozenset()
     source: str = ""
@@ -187,7 +194,7 @@ class TestProblem:
                 setattr_(self, "x_opt", self.x_star)
         if self.x_opt is not None:
             setattr_(self, "x_opt", _vector(self.x_opt, n, "x_opt"))
-        setattr_(self, "f_local", tuple(float(v) for v in self.f_local))
+        setattr_(self, "x_local", tuple(_vector(x, n, "x_local") for x in self.x_local))
         if self.lam_star is not None:
             unknown = set(self.lam_star) - {"eq", "ineq", "z"}
             if unknown:
@@ -211,12 +218,12 @@ class TestProblem:
         if not structure:
             structure.add("unconstrained")
         given = frozenset(self.tags)
-        if given & STRUCTURE_TAGS:
-            raise ValueError(f"{self.name}: structural tags are derived, do not pass "
-                             f"{sorted(given & STRUCTURE_TAGS)}")
+        if given & DERIVED_TAGS:
+            raise ValueError(f"{self.name}: tags {sorted(given & DERIVED_TAGS)} are derived "
+                             "from the data, do not pass them")
         if np.any(self.x0 < self.lb) or np.any(self.x0 > self.ub):
             structure.add("x0_outside_bounds")
-        if self.f_local:
+        if self.x_local:
             structure.add("multimodal")
         setattr_(self, "tags", given | structure)
         self._cache.update(m_eq=m_eq, m_ineq=m_ineq)
@@ -237,6 +244,11 @@ class TestProblem:
     def m_ineq(self) -> int:
         """Number of inequality constraints (bounds excluded)."""
         return self._cache["m_ineq"]
+
+    @property
+    def f_local(self) -> tuple[float, ...]:
+        """Objective values at the local minimizers :attr:`x_local`."""
+        return tuple(self.objective(x) for x in self.x_local)
 
     def objective(self, x: Any) -> float:
         """Objective value at ``x`` (NumPy, no CasADi)."""
@@ -275,7 +287,7 @@ class TestProblem:
 
     # ------------------------------------------------------------------ exact derivatives
     def _functions(self) -> dict[str, Any]:
-        """CasADi Functions for values and exact derivatives, built once."""
+        """CasADi Functions for the exact derivatives, built once (values use NumPy)."""
         funcs = self._cache.get("casadi")
         if funcs is not None:
             return funcs
@@ -301,13 +313,11 @@ class TestProblem:
         ca = _import_casadi()
         x, f, eq, ineq = self._symbolic()
         funcs: dict[str, Any] = {
-            "f": ca.Function("f", [x], [f]),
-            "grad": ca.Function("grad", [x], [ca.gradient(f, x)]),
-            "hess": ca.Function("hess", [x], [ca.hessian(f, x)[0]]),
+            "grad": ca.Function("obj_grad", [x], [ca.gradient(f, x)]),
+            "hess": ca.Function("obj_hess", [x], [ca.hessian(f, x)[0]]),
         }
         for key, c in (("eq", eq), ("ineq", ineq)):
             v = ca.SX.sym("v", c.shape[0])
-            funcs[key] = ca.Function(key, [x], [c])
             funcs[key + "_jac"] = ca.Function(key + "_jac", [x], [ca.jacobian(c, x)])
             funcs[key + "_hess"] = ca.Function(
                 key + "_hess", [x, v], [ca.hessian(ca.dot(v, c), x)[0]])

@@ -5,8 +5,10 @@ Economics and Mathematical Systems 187, Springer, 1981.  Indices below are 0-bas
 ``x_1`` is ``x[0]``).  Inequalities are written ``>= 0``; the book's two-sided constraints are two
 rows.  Starting points are the book's (several lie outside the bounds: solvers must project).
 
-Where the book's ``x*`` is printed to few digits, ``x_star``/``f_star`` are the same point refined
-to full precision (agreeing with the book to every printed digit).
+Where the book prints ``x*`` to a few digits, ``x_star`` and ``f_star`` were refined with IPOPT
+(tolerance 1e-14) from the book's point; ``f_star`` then agrees with the published value to 1e-7
+relative or better (differences are explained in ``notes``), ``x_star`` may differ from a printed
+``x*`` in its last digits where the printed point is inaccurate.
 """
 
 from __future__ import annotations
@@ -46,7 +48,7 @@ _NOT_UNIQUE = "x_star is None: the minimizer is not unique ({})."
 # ---------------------------------------------------------------- problems 1-24: n = 2
 _hs(1, [-2, 1], _rosenbrock, lb=[-INF, -1.5], f_star=0.0, x_star=[1, 1])
 _hs(2, [-2, 1], _rosenbrock, lb=[-INF, 1.5],
-    f_star=0.0504261878936, x_star=[1.22437074874, 1.5], f_local=(4.94122931799,),
+    f_star=0.0504261878936, x_star=[1.22437074874, 1.5], x_local=[[-1.221026242107, 1.5]],
     notes="From x0 solvers usually reach the local minimizer (-1.2210262, 1.5), f = 4.941229 "
           "(both values are listed in CUTEst's HS2).")
 _hs(3, [10, 1], lambda x, ops: x[1] + 1e-5 * (x[1] - x[0]) ** 2, lb=[-INF, 0],
@@ -63,7 +65,7 @@ _hs(6, [-1.2, 1], lambda x, ops: (1 - x[0]) ** 2,
 _hs(7, [2, 2], lambda x, ops: ops.log(1 + x[0] ** 2) - x[1],
     eq=lambda x, ops: [(1 + x[0] ** 2) ** 2 + x[1] ** 2 - 4],
     f_star=-sqrt(3), x_star=[0, sqrt(3)], lam_star={"eq": [-1 / (2 * sqrt(3))]})
-_hs(8, [2, 1], lambda x, ops: -1.0 + 0 * x[0],
+_hs(8, [2, 1], lambda x, ops: -1.0,
     eq=lambda x, ops: [x[0] ** 2 + x[1] ** 2 - 25, x[0] * x[1] - 9],
     f_star=-1.0, x_opt=[(sqrt(43) + sqrt(7)) / 2, (sqrt(43) - sqrt(7)) / 2],
     notes=_NOT_UNIQUE.format("constant objective, four feasible points"))
@@ -90,7 +92,9 @@ _hs(15, [-2, 1], _rosenbrock,
     f_star=306.5, x_star=[0.5, 2], tags=("nonconvex",))
 _hs(16, [-2, 1], _rosenbrock,
     ineq=lambda x, ops: [x[0] + x[1] ** 2, x[0] ** 2 + x[1]], lb=[-0.5, -INF], ub=[0.5, 1],
-    f_star=0.25, x_star=[0.5, 0.25], tags=("nonconvex",))
+    f_star=0.25, x_star=[0.5, 0.25], tags=("nonconvex",), x_local=[[-0.5, sqrt(0.5)]],
+    notes="x0 projected on the bounds lies near the local minimizer (-0.5, 1/sqrt(2)), "
+          "f = 58.5 - 25 sqrt(2), which SLSQP reaches.")
 _hs(17, [-2, 1], _rosenbrock,
     ineq=lambda x, ops: [x[1] ** 2 - x[0], x[0] ** 2 - x[1]], lb=[-0.5, -INF], ub=[0.5, 1],
     f_star=1.0, x_star=[0, 0], tags=("nonconvex",))
@@ -106,7 +110,7 @@ _hs(20, [-2, 1], _rosenbrock,
     ineq=lambda x, ops: [x[0] + x[1] ** 2, x[0] ** 2 + x[1], x[0] ** 2 + x[1] ** 2 - 1],
     lb=[-0.5, -INF], ub=[0.5, INF],
     f_star=81.5 - 25 * sqrt(3), x_star=[0.5, sqrt(3) / 2], tags=("nonconvex",),
-    f_local=(83.5 - 25 * sqrt(3),),
+    x_local=[[-0.5, sqrt(3) / 2]],
     notes="x0 projected on the bounds lies in the basin of the local minimizer "
           "(-0.5, sqrt(3)/2), f = 83.5 - 25 sqrt(3).")
 _hs(21, [-1, -1], lambda x, ops: 0.01 * x[0] ** 2 + x[1] ** 2 - 100,
@@ -130,7 +134,7 @@ _hs(26, [-2.6, 2, 2], lambda x, ops: (x[0] - x[1]) ** 2 + (x[1] - x[2]) ** 4,
     eq=lambda x, ops: [(1 + x[1] ** 2) * x[0] + x[2] ** 4 - 3],
     f_star=0.0, x_opt=[1, 1, 1],
     notes=_NOT_UNIQUE.format("x = (t, t, t) with t^4 + t^3 + t = 3: t = 1 (the book's x*) "
-                             "and t = -1.6109"))
+                             "and t = -1.8105"))
 _hs(27, [2, 2, 2], lambda x, ops: 0.01 * (x[0] - 1) ** 2 + (x[1] - x[0] ** 2) ** 2,
     eq=lambda x, ops: [x[0] + x[2] ** 2 + 1],
     f_star=0.04, x_star=[-1, 1, 0])
@@ -209,7 +213,8 @@ _hs(44, [0, 0, 0, 0],
                     - x[1] * x[3]),
     ineq=lambda x, ops: [8 - x[0] - 2 * x[1], 12 - 4 * x[0] - x[1], 12 - 3 * x[0] - 4 * x[1],
                          8 - 2 * x[2] - x[3], 8 - x[2] - 2 * x[3], 5 - x[2] - x[3]],
-    lb=0, f_star=-15.0, x_star=[0, 3, 0, 4], tags=("linear", "nonconvex"), f_local=(-13.0,),
+    lb=0, f_star=-15.0, x_star=[0, 3, 0, 4], tags=("linear", "nonconvex"),
+    x_local=[[3, 0, 4, 0]],
     notes="Indefinite bilinear objective with several local minimizers; from x0 IPOPT reaches "
           "(3, 0, 4, 0), f = -13.")
 
@@ -270,7 +275,7 @@ _hs(55, [1, 2, 0, 0, 0, 2], lambda x, ops: x[0] + 2 * x[1] + 4 * x[4] + ops.exp(
                        x[2] + x[5] - 2],
     lb=0, ub=[1, INF, INF, 1, INF, INF],
     f_star=19 / 3, x_star=[0, 4 / 3, 5 / 3, 1, 2 / 3, 1 / 3], tags=("linear", "degenerate"),
-    f_local=(20 / 3,),
+    x_local=[[1, 5 / 3, 1 / 3, 0, 1 / 3, 5 / 3]],
     notes="The six linear equalities have rank 5 (rows 2+3 = rows 4+5+6): LICQ fails "
           "everywhere.  The feasible set is a segment whose other end, "
           "(1, 5/3, 1/3, 0, 1/3, 5/3) with f = 20/3, is a local minimizer reached from x0.")
@@ -343,6 +348,27 @@ _hs(73, [1, 1, 1, 1], lambda x, ops: 24.55 * x[0] + 26.75 * x[1] + 39 * x[2] + 4
         - 1.645 * ops.sqrt(0.28 * x[0] ** 2 + 0.19 * x[1] ** 2 + 20.5 * x[2] ** 2
                            + 0.62 * x[3] ** 2)],
     lb=0, f_star=29.8943781591, x_star=[0.635521568635, 0, 0.312701880752, 0.0517765506134])
+
+
+def _hs74_75(number: int, a: float, f_star: float, x_star: list[float], notes: str = "") -> None:
+    """Problems 74 and 75: they differ only in the bound ``a`` on ``x3, x4`` and ``x4 - x3``."""
+    def eq(x: Any, ops: Any) -> list[Any]:
+        return [1000 * ops.sin(-x[2] - 0.25) + 1000 * ops.sin(-x[3] - 0.25) + 894.8 - x[0],
+                1000 * ops.sin(x[2] - 0.25) + 1000 * ops.sin(x[2] - x[3] - 0.25) + 894.8 - x[1],
+                1000 * ops.sin(x[3] - 0.25) + 1000 * ops.sin(x[3] - x[2] - 0.25) + 1294.8]
+
+    _hs(number, [0, 0, 0, 0],
+        lambda x, ops: 3 * x[0] + 1e-6 * x[0] ** 3 + 2 * x[1] + 2e-6 / 3 * x[1] ** 3,
+        eq=eq, ineq=lambda x, ops: _two_sided(-a, x[3] - x[2], a),
+        lb=[0, 0, -a, -a], ub=[1200, 1200, a, a], f_star=f_star, x_star=x_star, notes=notes)
+
+
+_hs74_75(74, 0.55, 5126.49810960,
+         [679.945319851, 1026.06713261, 0.118876364493, -0.396233553203])
+_hs74_75(75, 0.48, 5174.41269538,
+         [776.159026586, 925.195138469, 0.0511089285384, -0.428891071462],
+         notes="Schittkowski's files list f* = 5174.41288686; the refined point is feasible to "
+               "1e-13 with the slightly lower value 5174.41269538 (3.7e-8 relative).")
 _hs(76, [0.5, 0.5, 0.5, 0.5],
     lambda x, ops: (x[0] ** 2 + 0.5 * x[1] ** 2 + x[2] ** 2 + 0.5 * x[3] ** 2 - x[0] * x[2]
                     + x[2] * x[3] - x[0] - 3 * x[1] + x[2] - x[3]),
@@ -437,9 +463,9 @@ _hs(106, [5000, 5000, 5000, 200, 350, 150, 225, 425], lambda x, ops: x[0] + x[1]
     f_star=7049.24802053,
     x_star=[579.306684425, 1359.97066805, 5109.97066805, 182.017699581, 295.601173278,
             217.982300419, 286.416526303, 395.601173278],
-    notes="Badly scaled.  The book prints f* = 7049.330923, from a less accurate solution; "
-          "the minimum of the problem as stated is 7049.24802 (as in Schittkowski's later "
-          "collections and CUTEst).")
+    notes="Badly scaled.  Some listings quote f* = 7049.3309, from an inaccurate solution; the "
+          "minimum of the problem as stated is 7049.24802 (Schittkowski's later collections, "
+          "CUTEst, and the CEC 2006 problem g10).")
 
 
 def _hs108_ineq(x: Any, ops: Any) -> list[Any]:
@@ -455,7 +481,9 @@ _hs(108, np.ones(9),
     lambda x, ops: -0.5 * (x[0] * x[3] - x[1] * x[2] + x[2] * x[8] - x[4] * x[8] + x[4] * x[7]
                            - x[5] * x[6]),
     ineq=_hs108_ineq, lb=[-INF] * 8 + [0],
-    f_star=-sqrt(3) / 2, tags=("nonconvex",), f_local=(-0.674981442930,),
+    f_star=-sqrt(3) / 2, tags=("nonconvex",),
+    x_local=[[0.5, 0.4023506962676, 0.3437714530257, 0.9390533467725, -0.3437714530257,
+              0.9390533467725, -0.5, 0.4023506962676, 1.0]],
     x_opt=[0.8841292, 0.4672425, 0.03742076, 0.9992996, 0.8841292, 0.4672424, 0.03742076,
            0.9992996, 0],
     notes=_NOT_UNIQUE.format("the largest hexagon of diameter 1: any rotation/reflection") +
