@@ -60,7 +60,9 @@ INITIAL_GUESSES = ("feedforward", "zeros")
 
 
 # ---------------------------------------------------------------------------- helpers
-def _number(name: str, v: Any, *, positive=False, nonneg=False, allow_none=False) -> Optional[float]:
+def _number(
+    name: str, v: Any, *, positive=False, nonneg=False, allow_none=False
+) -> Optional[float]:
     if v is None and allow_none:
         return None
     if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
@@ -111,7 +113,9 @@ def _weight(name: str, v: Any) -> tuple:
     try:
         a = np.array(v, dtype=float)
     except (TypeError, ValueError):
-        raise ConfigError(f"{name} must be 3 diagonal entries or a 3x3 matrix; got {v!r}.") from None
+        raise ConfigError(
+            f"{name} must be 3 diagonal entries or a 3x3 matrix; got {v!r}."
+        ) from None
     if a.shape == (3,):
         a = np.diag(a)
     if a.shape != (3, 3) or not np.all(np.isfinite(a)):
@@ -217,12 +221,15 @@ class FormationConfig(_Section):
         d = np.array(self.offsets, dtype=float) if len(self.offsets) else np.zeros((0, 2))
         if d.ndim != 2 or d.shape[1] != 2 or d.shape[0] < 1:
             raise ConfigError(
-                f"formation.offsets must be a list of [forward, left] pairs in [m]; got {self.offsets!r}."
+                "formation.offsets must be a list of [forward, left] pairs in [m]; "
+                f"got {self.offsets!r}."
             )
         try:
             p = np.array(self.initial_offsets, dtype=float)
         except (TypeError, ValueError):
-            raise ConfigError("formation.initial_offsets must be a list of [dx, dy, dtheta].") from None
+            raise ConfigError(
+                "formation.initial_offsets must be a list of [dx, dy, dtheta]."
+            ) from None
         if p.shape != (d.shape[0], 3) or not np.all(np.isfinite(p)):
             raise ConfigError(
                 f"formation.initial_offsets must have one [dx, dy, dtheta] row per robot "
@@ -263,14 +270,19 @@ class GraphConfig(_Section):
             raise ConfigError("graph: give either graph.edges or graph.adjacency, not both.")
         if self.adjacency is not None:
             object.__setattr__(self, "edges", None)
-            object.__setattr__(self, "adjacency", tuple(tuple(int(v) for v in r) for r in self.adjacency))
+            adj = tuple(tuple(int(v) for v in r) for r in self.adjacency)
+            object.__setattr__(self, "adjacency", adj)
         elif self.edges is not None:
             try:
                 edges = tuple(tuple(int(v) for v in e) for e in self.edges)
             except (TypeError, ValueError):
-                raise GraphError(f"graph.edges must be [receiver, sender] pairs; got {self.edges!r}.") from None
+                raise GraphError(
+                    f"graph.edges must be [receiver, sender] pairs; got {self.edges!r}."
+                ) from None
             if any(len(e) != 2 for e in edges):
-                raise GraphError(f"graph.edges must be [receiver, sender] pairs; got {self.edges!r}.")
+                raise GraphError(
+                    f"graph.edges must be [receiver, sender] pairs; got {self.edges!r}."
+                )
             object.__setattr__(self, "edges", edges)
         else:
             raise ConfigError("graph: give graph.edges or graph.adjacency.")
@@ -386,8 +398,9 @@ class NoiseConfig(_Section):
     def __post_init__(self) -> None:
         if not isinstance(self.enabled, bool):
             raise ConfigError(f"noise.enabled must be true or false; got {self.enabled!r}.")
-        object.__setattr__(self, "state_std", _vector("noise.state_std", self.state_std, 3, nonneg=True))
-        object.__setattr__(self, "input_std", _vector("noise.input_std", self.input_std, 3, nonneg=True))
+        for name in ("state_std", "input_std"):
+            v = _vector(f"noise.{name}", getattr(self, name), 3, nonneg=True)
+            object.__setattr__(self, name, v)
 
 
 @dataclass(frozen=True)
@@ -403,11 +416,16 @@ class ControllerConfig(_Section):
         Weight of the collision penalty ``w * max(0, d_safe - d)^2`` in [1/m^2].
     activation_margin : float
         Extra distance in [m] added to the reachability radius that selects collision rows.
+    safety_margin : float
+        Buffer in [m] added to ``d_safe`` in the collision rows (default 0.05): the constraint
+        holds on the *predicted* positions, so the buffer absorbs the state and input noise
+        between two predictions and the true distance stays above ``d_safe``.
     leader_avoids : bool
         Whether the leader also keeps away from the others (default False: the followers do).
     exchange : str
         ``'synchronous'`` (default: every robot uses what its neighbours sent at this step) or
-        ``'gauss-seidel'`` (robots solve in graph order, each using the fresh plans of those before).
+        ``'gauss-seidel'`` (robots solve in graph order, each using the fresh plans of those
+        before it).
     initial_guess : str
         First input sequence: ``'feedforward'`` (the reference's body velocity) or ``'zeros'``.
     """
@@ -415,6 +433,7 @@ class ControllerConfig(_Section):
     collision: str = "constraint"
     penalty_weight: float = 1000.0
     activation_margin: float = 0.5
+    safety_margin: float = 0.05
     leader_avoids: bool = False
     exchange: str = "synchronous"
     initial_guess: str = "feedforward"
@@ -422,16 +441,13 @@ class ControllerConfig(_Section):
 
     def __post_init__(self) -> None:
         _choice("controller.collision", self.collision, COLLISION_MODES)
-        object.__setattr__(
-            self, "penalty_weight", _number("controller.penalty_weight", self.penalty_weight, nonneg=True)
-        )
-        object.__setattr__(
-            self,
-            "activation_margin",
-            _number("controller.activation_margin", self.activation_margin, nonneg=True),
-        )
+        for name in ("penalty_weight", "activation_margin", "safety_margin"):
+            v = _number(f"controller.{name}", getattr(self, name), nonneg=True)
+            object.__setattr__(self, name, v)
         if not isinstance(self.leader_avoids, bool):
-            raise ConfigError(f"controller.leader_avoids must be true or false; got {self.leader_avoids!r}.")
+            raise ConfigError(
+                f"controller.leader_avoids must be true or false; got {self.leader_avoids!r}."
+            )
         _choice("controller.exchange", self.exchange, EXCHANGES)
         _choice("controller.initial_guess", self.initial_guess, INITIAL_GUESSES)
 
@@ -455,6 +471,10 @@ class SolverConfig(_Section):
         SQP iteration limit per local solve.
     max_time : float or None
         Time limit per local solve in [s] (None: no limit; a limit makes runs timing-dependent).
+    quasi_newton_init : str
+        Initial BFGS/SR1 matrix when no previous result exists (first step, after a failure):
+        ``'gauss-newton'`` (default, the Gauss-Newton Hessian at the initial guess) or
+        ``'identity'`` (sqpkit's scaled identity).
     """
 
     qp_solver: Optional[str] = None
@@ -463,6 +483,7 @@ class SolverConfig(_Section):
     tol: float = 1e-6
     max_iter: int = 100
     max_time: Optional[float] = None
+    quasi_newton_init: str = "gauss-newton"
     _section = "solver"
 
     def __post_init__(self) -> None:
@@ -472,9 +493,9 @@ class SolverConfig(_Section):
         _choice("solver.gradient", self.gradient, GRADIENTS)
         object.__setattr__(self, "tol", _number("solver.tol", self.tol, positive=True))
         object.__setattr__(self, "max_iter", _integer("solver.max_iter", self.max_iter))
-        object.__setattr__(
-            self, "max_time", _number("solver.max_time", self.max_time, positive=True, allow_none=True)
-        )
+        max_time = _number("solver.max_time", self.max_time, positive=True, allow_none=True)
+        object.__setattr__(self, "max_time", max_time)
+        _choice("solver.quasi_newton_init", self.quasi_newton_init, ("gauss-newton", "identity"))
 
 
 _SECTIONS: dict[str, type] = {
@@ -536,14 +557,18 @@ class ScenarioConfig(_Section):
         object.__setattr__(self, "horizon", _integer("horizon", self.horizon))
         object.__setattr__(self, "duration", _number("duration", self.duration, positive=True))
         object.__setattr__(self, "d_safe", _number("d_safe", self.d_safe, nonneg=True))
-        object.__setattr__(self, "metrics_skip", _number("metrics_skip", self.metrics_skip, nonneg=True))
+        skip = _number("metrics_skip", self.metrics_skip, nonneg=True)
+        object.__setattr__(self, "metrics_skip", skip)
         if self.seed is not None:
             object.__setattr__(self, "seed", _integer("seed", self.seed, minimum=0))
         for key, cls in _SECTIONS.items():
             if not isinstance(getattr(self, key), cls):
-                raise ConfigError(f"{key} must be a {cls.__name__}; got {type(getattr(self, key)).__name__}.")
+                got = type(getattr(self, key)).__name__
+                raise ConfigError(f"{key} must be a {cls.__name__}; got {got}.")
         if self.duration < self.Ts:
-            raise ConfigError(f"duration={self.duration} [s] is shorter than one step Ts={self.Ts} [s].")
+            raise ConfigError(
+                f"duration={self.duration} [s] is shorter than one step Ts={self.Ts} [s]."
+            )
         self.graph.build(self.formation.n_robots)  # validates the graph against the formation
 
     # ------------------------------------------------------------------ derived objects
@@ -615,7 +640,9 @@ def _merge_section(name: str, cls: type, base: Any, data: Any) -> Any:
         raise ConfigError(f"[{name}]: {exc}") from None
 
 
-def config_from_dict(data: Mapping[str, Any], base: Optional[ScenarioConfig] = None) -> ScenarioConfig:
+def config_from_dict(
+    data: Mapping[str, Any], base: Optional[ScenarioConfig] = None
+) -> ScenarioConfig:
     """Build a :class:`ScenarioConfig` from a nested dict merged on top of ``base``.
 
     Parameters

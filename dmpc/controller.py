@@ -60,15 +60,21 @@ class SqpkitLocalSolver:
         Iteration limit per solve.
     max_time : float or None
         Time limit per solve in [s].
+    quasi_newton_init : {'gauss-newton', 'identity'}
+        Initial matrix of BFGS/SR1 when there is no previous result to warm-start from (the
+        first step, or after a failed solve): the Gauss-Newton Hessian at the initial guess
+        (default; handed to sqpkit as a warm-start state) or sqpkit's scaled identity.
     options : dict, optional
         Further ``sqpkit.SQP`` options.
     """
 
     def __init__(self, qp_solver=None, hessian="bfgs", tol=1e-6, max_iter=100, max_time=None,
-                 options: Optional[dict] = None):
+                 quasi_newton_init="gauss-newton", options: Optional[dict] = None):
         import sqpkit
 
+        self._sqpkit = sqpkit
         self.hessian = hessian
+        self.quasi_newton_init = quasi_newton_init
         opts = dict(options or {})
         opts.update(tol=tol, max_iter=max_iter, max_time=max_time)
         self.sqp = sqpkit.SQP(
@@ -79,7 +85,18 @@ class SqpkitLocalSolver:
 
     def solve(self, lp: LocalProblem, warm_start: Any = None) -> Any:
         """Solve ``lp`` from ``lp.x0``, warm-started from a previous ``SQPResult``."""
+        if warm_start is None and self.hessian != "gauss-newton" and \
+                self.quasi_newton_init == "gauss-newton":
+            warm_start = self.seed(lp)
         return self.sqp.solve(lp.problem, lp.x0, warm_start=warm_start)
+
+    def seed(self, lp: LocalProblem) -> Any:
+        """A warm-start ``SQPResult`` carrying only an initial Hessian approximation: the
+        Gauss-Newton matrix of the cost at ``lp.x0`` (no multipliers)."""
+        sq = self._sqpkit
+        state = sq.SQPState(B=lp.cost.hess_gn(lp.x0), lam=np.zeros(0), z=np.zeros(lp.n), d=None,
+                            penalty=1.0)
+        return sq.SQPResult(x=lp.x0.copy(), state=state)
 
 
 @dataclass
@@ -120,7 +137,8 @@ def make_local_solver(cfg: ScenarioConfig, kind: str = "sqpkit") -> LocalSolver:
     """A fresh local solver configured by ``cfg.solver`` (``kind``: 'sqpkit' or 'slsqp')."""
     s = cfg.solver
     if kind == "sqpkit":
-        return SqpkitLocalSolver(s.qp_solver, s.hessian, s.tol, s.max_iter, s.max_time)
+        return SqpkitLocalSolver(s.qp_solver, s.hessian, s.tol, s.max_iter, s.max_time,
+                                 quasi_newton_init=s.quasi_newton_init)
     if kind == "slsqp":
         return SlsqpLocalSolver(tol=s.tol, max_iter=s.max_iter)
     raise ValueError(f"kind={kind!r}; use 'sqpkit' or 'slsqp'.")
@@ -226,7 +244,7 @@ class RobotController:
             neighbours=neighbours, neighbour_predictions=neighbour_predictions,
             consensus_offsets=consensus_offsets,
             others=others if self.avoid else None, other_robots=other_robots,
-            d_safe=cfg.d_safe, collision=cfg.controller.collision,
+            d_safe=cfg.d_safe + cfg.controller.safety_margin, collision=cfg.controller.collision,
             penalty_weight=cfg.controller.penalty_weight,
             activation_margin=cfg.controller.activation_margin,
             gradient=cfg.solver.gradient, hessian=cfg.solver.hessian,

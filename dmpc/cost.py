@@ -63,7 +63,9 @@ class Rollout:
         Forward-difference step in [input units] for ``sensitivity='fd'``.
     """
 
-    def __init__(self, x0, Ts: float, Np: int, sensitivity: str = "analytic", fd_step: float = 1e-7):
+    def __init__(
+        self, x0, Ts: float, Np: int, sensitivity: str = "analytic", fd_step: float = 1e-7
+    ):
         self.x0 = np.array(x0, dtype=float)
         self.Ts = float(Ts)
         self.Np = int(Np)
@@ -136,7 +138,8 @@ class WeightStructure:
         self.R2 = self.R + self.R.T
         self.Hu = np.kron(np.eye(Np), self.R2)
         # Gauss-Newton: H = 2 S^T blockdiag(Wsum_k) S (+ 2 kron(I, R))
-        self.wflat = 2.0 * np.diagonal(self.Wsum, axis1=-2, axis2=-1).reshape(-1) if self.diag else None
+        dsum = np.diagonal(self.Wsum, axis1=-2, axis2=-1).reshape(-1)
+        self.wflat = 2.0 * dsum if self.diag else None
         self.W2 = None if self.diag else 2.0 * self.Wsum
 
     @classmethod
@@ -200,7 +203,8 @@ class LocalCost:
         self.rollout = rollout
         self.targets = np.asarray(targets, dtype=float)
         self.n = rollout.n
-        st = weights if isinstance(weights, WeightStructure) else WeightStructure(weights, R, rollout.Np)
+        st = weights if isinstance(weights, WeightStructure) else \
+            WeightStructure(weights, R, rollout.Np)
         self.structure = st
         self.weights = st.W
         self.R = st.R

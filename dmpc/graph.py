@@ -49,7 +49,9 @@ class Graph:
         if A.ndim != 2 or A.shape[0] != A.shape[1] or A.shape[0] < 1:
             raise GraphError(f"adjacency must be a square (M, M) matrix; got shape {A.shape}.")
         if not np.all((A == 0) | (A == 1)):
-            raise GraphError("adjacency entries must be 0 or 1 (a_ij = 1: robot i receives from j).")
+            raise GraphError(
+                "adjacency entries must be 0 or 1 (a_ij = 1: robot i receives from j)."
+            )
         M = A.shape[0]
         if isinstance(leader, bool) or not isinstance(leader, (int, np.integer)):
             raise GraphError(f"leader must be a robot number 1..{M}; got {leader!r}.")
@@ -76,7 +78,8 @@ class Graph:
         GraphError
             If ``n_robots`` is not a positive integer or an edge names an unknown robot.
         """
-        if isinstance(n_robots, bool) or not isinstance(n_robots, (int, np.integer)) or n_robots < 1:
+        if isinstance(n_robots, bool) or not isinstance(n_robots, (int, np.integer)) \
+                or n_robots < 1:
             raise GraphError(f"n_robots must be a positive integer; got {n_robots!r}.")
         A = np.zeros((n_robots, n_robots), dtype=int)
         for e in edges:
@@ -112,7 +115,8 @@ class Graph:
         if A[self.leader].any():
             senders = [int(j) + 1 for j in np.flatnonzero(A[self.leader])]
             raise GraphError(
-                f"adjacency: the leader (robot {self.leader + 1}) receives from robot(s) {senders}; "
+                f"adjacency: the leader (robot {self.leader + 1}) receives from robot(s) "
+                f"{senders}; "
                 "the leader follows its path only, so its row must be zero."
             )
         # Breadth-first search from the leader along the flow of information j -> i (a_ij = 1).
@@ -129,8 +133,8 @@ class Graph:
         if cut:
             raise GraphError(
                 f"adjacency: follower robot(s) {cut} cannot reach the leader (robot "
-                f"{self.leader + 1}) along 'receives from' edges; add an edge so that each follower "
-                "receives, directly or through other followers, from the leader."
+                f"{self.leader + 1}) along 'receives from' edges; add an edge so that each "
+                "follower receives, directly or through other followers, from the leader."
             )
 
     # ------------------------------------------------------------------ queries

@@ -1,7 +1,8 @@
 """Metrics of a run (what ``metrics.json`` holds).
 
-Formation and tracking metrics leave out the transient (``metrics_skip`` seconds, default 5);
-distances, solve times and iteration counts cover the whole run. Lengths in [m], times in the
+Formation and tracking metrics leave out the transient (``metrics_skip`` seconds, default 5;
+a run shorter than that is measured at its last sample); distances, solve times and iteration
+counts cover the whole run. Lengths in [m], times in the
 unit named by the key (``_ms``, ``_s``).
 """
 
@@ -65,7 +66,8 @@ def compute_metrics(result: Any) -> dict:
     t = result.time
     M = result.n_robots
     lead = result.leader
-    after = t >= cfg.metrics_skip - 1e-9
+    # after the transient; a run shorter than the transient keeps its last sample
+    after = t >= min(cfg.metrics_skip, float(t[-1])) - 1e-9
     fe = result.formation_error[after]
     fea = result.formation_error_actual_heading[after]
     followers = [i for i in range(M) if i != lead]

@@ -229,7 +229,8 @@ def plot_distances(result):
     ax.set_ylabel("inter-robot distance [m]")
     ax.legend(fontsize=8, loc="upper right")
     ax.grid(True, linewidth=0.4, alpha=0.5)
-    ax.set_title(f"{result.config.name}: collision avoidance (min {result.min_distance.min():.3f} m)")
+    ax.set_title(f"{result.config.name}: collision avoidance "
+                 f"(min {result.min_distance.min():.3f} m)")
     return fig
 
 

@@ -330,7 +330,8 @@ def build_local_problem(
     if others is not None and collision != "off" and len(others):
         others = np.asarray(others, dtype=float)
         other_robots = np.arange(len(others)) if other_robots is None else np.asarray(other_robots)
-        v_reach = float(np.hypot(max(abs(lower[0]), abs(upper[0])), max(abs(lower[1]), abs(upper[1]))))
+        v_reach = float(np.hypot(max(abs(lower[0]), abs(upper[0])),
+                                 max(abs(lower[1]), abs(upper[1]))))
         idx, steps = collision_rows(x_init[:2], others, Ts, v_reach, d_safe, activation_margin)
         pos = others[idx, steps, :2]
         robots = np.asarray(other_robots, dtype=int)[idx]

@@ -100,6 +100,8 @@ class SimulationResult:
         True where the shifted previous plan was used (failure policy).
     predictions : ndarray, shape (T, M, Np + 1, 3), optional
         Predicted states of each plan (kept when ``keep_predictions``).
+    plans : ndarray, shape (T, M, Np, 3), optional
+        The input sequence each robot used at each step (kept when ``keep_predictions``).
     wall_time : float
         Seconds of the whole run.
     seed_entropy : int
@@ -128,6 +130,7 @@ class SimulationResult:
     leader: int = 0
     messages: list = field(default_factory=list)
     predictions: Optional[np.ndarray] = None
+    plans: Optional[np.ndarray] = None
     _metrics: Optional[dict] = field(default=None, repr=False)
 
     @property
@@ -316,6 +319,7 @@ class Simulation:
         status = np.empty((T, M), dtype=object)
         fallback = np.zeros((T, M), dtype=bool)
         preds_log = np.empty((T, M, Np + 1, 3)) if self.keep_predictions else None
+        plans_log = np.empty((T, M, Np, 3)) if self.keep_predictions else None
         messages: list = []
 
         steps_iter: Any = range(T)
@@ -366,10 +370,12 @@ class Simulation:
                                      "message": out.message[:300]})
                 if preds_log is not None:
                     preds_log[k, i] = out.prediction
+                    plans_log[k, i] = out.plan  # type: ignore[index]
             # steps 10-11: apply the first inputs with actuator noise, update the states
             for i in range(M):
                 Uap[k, i] = U[k, i] + u_std * u_rng[i].standard_normal(3)
-                X[k + 1, i] = discrete_step(x[i], Uap[k, i], Ts) + s_std * s_rng[i].standard_normal(3)
+                X[k + 1, i] = discrete_step(x[i], Uap[k, i], Ts) \
+                    + s_std * s_rng[i].standard_normal(3)
             if bar is not None:
                 bar.update(1)
                 if k % 20 == 0:
@@ -394,6 +400,7 @@ class Simulation:
             solve_time=solve_t, build_time=build_t, sqp_iterations=nit, nfev=nfev,
             collision_rows=nrows, status=status.astype(str), fallback=fallback, wall_time=wall,
             seed_entropy=entropy, leader=self.leader, messages=messages, predictions=preds_log,
+            plans=plans_log,
         )
 
 

@@ -69,6 +69,7 @@ class HessianApproximation(abc.ABC):
         self.n_updates = 0
         self.n_skipped = 0
         self.n_damped = 0
+        self.n_resets = 0
 
     def initialize(self, n: int, B0: np.ndarray | None = None) -> None:
         """Start from ``B0`` (a warm start) or from the scaled identity."""
@@ -79,6 +80,14 @@ class HessianApproximation(abc.ABC):
             s = 1.0 if self.init_scale == "auto" else float(self.init_scale)
             self.B = s * np.eye(n)
             self._first = True
+
+    def reset(self) -> None:
+        """Forget the accumulated curvature but keep each variable's scale: ``B = diag(B)``
+        (floored), the restart SLSQP and NLPQL make when the line search stalls."""
+        d = np.abs(np.diag(self.B))
+        floor = max(1e-8 * float(d.max(initial=0.0)), 1e-12)
+        self.B = np.diag(np.maximum(d, floor))
+        self.n_resets += 1
 
     def update(self, s: np.ndarray, y: np.ndarray) -> str:
         """Update ``B`` with the step ``s = x+ - x`` and ``y = grad L(x+) - grad L(x)``.

@@ -2,8 +2,10 @@
 
 The full step is tried first; if the merit does not decrease enough, a second-order correction
 (N&W Algorithm 18.3, the SOC step solving the QP with the constraints re-linearised at
-``x + d``) is tried once, which avoids the Maratos effect; then the step is shortened by
-safeguarded quadratic interpolation.
+``x + d``) is tried once, which avoids the Maratos effect. If that fails too, the step is
+shortened by safeguarded quadratic interpolation along the arc ``x + a d + a^2 (p - d)``
+through the corrected point (a curvilinear search, Mayne & Polak 1982), which keeps the
+second-order correction's benefit at shorter steps; without a correction, along ``d``.
 """
 
 from __future__ import annotations
@@ -43,6 +45,7 @@ def armijo_backtracking(
     c1: float = ARMIJO_C1,
     soc: Callable[[], np.ndarray | None] | None = None,
     max_trials: int = 60,
+    clip: Callable[[np.ndarray], np.ndarray] = lambda x: x,
 ) -> LineSearchResult:
     """Find ``alpha`` with ``merit(x + alpha d) <= phi0 + c1 alpha dphi``.
 
@@ -58,16 +61,20 @@ def armijo_backtracking(
         Smallest step tried before giving up.
     soc : callable, optional
         Returns a corrected full step ``p`` (to replace ``d`` at ``alpha = 1``) or None.
+    clip : callable
+        Projection onto the bounds, applied to points on the arc.
     """
     alpha = 1.0
     trials = 0
     nonfinite = 0
+    arc: np.ndarray | None = None
     while alpha >= alpha_min and trials < max_trials:
-        xt = x + alpha * d
+        xt = x + alpha * d if arc is None else clip(x + alpha * d + alpha * alpha * arc)
         phi = merit(xt)
         trials += 1
         if phi <= phi0 + c1 * alpha * dphi:
-            return LineSearchResult(True, alpha, xt, phi, trials, nonfinite=nonfinite)
+            return LineSearchResult(True, alpha, xt, phi, trials, soc=arc is not None,
+                                    nonfinite=nonfinite)
         if not np.isfinite(phi):
             nonfinite += 1
             alpha *= TAU_MIN
@@ -81,6 +88,8 @@ def armijo_backtracking(
                 if phis <= phi0 + c1 * dphi:
                     return LineSearchResult(True, 1.0, xs, phis, trials, soc=True,
                                             nonfinite=nonfinite)
+                if np.isfinite(phis) and phis < phi:
+                    arc = p - d
         # minimiser of the quadratic through phi0, dphi and phi(alpha), safeguarded
         denom = 2.0 * (phi - phi0 - dphi * alpha)
         a_new = -dphi * alpha * alpha / denom if denom > 0 else TAU_MAX * alpha

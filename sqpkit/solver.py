@@ -32,6 +32,14 @@ from .result import SQPResult, Status
 
 __all__ = ["SQP", "SQPOptions", "SQPState", "InvalidOptionError"]
 
+#: The quasi-Newton matrix is reset (to its diagonal) after RESET_AFTER consecutive steps shorter
+#: than RESET_ALPHA, or once when the line search fails (as SLSQP and NLPQL restart B).
+RESET_ALPHA = 1e-3
+RESET_AFTER = 5
+#: Ends where the best point seen is returned rather than the last iterate; "best" is the lowest
+#: objective among points with scaled violation <= NEARLY_FEASIBLE, else the least violation.
+BUDGET_EXITS = (Status.MAX_ITER, Status.MAX_TIME, Status.CALLBACK_STOP)
+NEARLY_FEASIBLE = 1e-6
 #: Elastic weight: at least this, and at least the merit penalty, on entering elastic mode.
 ELASTIC_WEIGHT_MIN = 1e2
 #: Elastic weight is multiplied by this while the linearisation stays inconsistent ...
@@ -58,6 +66,11 @@ class SQPOptions:
         Iteration budget per solve.
     max_time : float or None
         Wall-clock budget per solve in [s]; the best point found is returned on expiry.
+    ftol : float
+        With ``stall_iter``: the run ends (status SMALL_STEP) when the merit function decreased
+        by less than ``ftol * max(1, |merit|)`` in each of ``stall_iter`` consecutive iterations.
+    stall_iter : int
+        See ``ftol``.
     xtol : float
         The run ends (KKT test with the QP multipliers) when ``||d||_inf <= xtol (1 + ||x||_inf)``.
     penalty : float
@@ -87,6 +100,8 @@ class SQPOptions:
     constraint_tol: float = 1e-8
     max_iter: int = 200
     max_time: float | None = None
+    ftol: float = 1e-13
+    stall_iter: int = 3
     xtol: float = 1e-12
     penalty: float = 1.0
     armijo: float = 1e-4
@@ -100,7 +115,7 @@ class SQPOptions:
     history: bool = False
 
     def __post_init__(self) -> None:
-        positive = ("tol", "constraint_tol", "xtol", "penalty", "min_alpha", "qp_check_tol")
+        positive = ("tol", "constraint_tol", "xtol", "ftol", "stall_iter", "penalty", "min_alpha", "qp_check_tol")
         for name in positive:
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or isinstance(v, bool) or not v > 0:
@@ -355,12 +370,15 @@ class _Run:
         def record_best(k: dict[str, float]) -> None:
             nonlocal best
             viol = k["feasibility_scaled"]
-            key = (0, f) if viol <= opt.constraint_tol else (1, viol)
+            key = (0, f) if viol <= max(opt.constraint_tol, NEARLY_FEASIBLE) else (1, viol)
             if best is None or key < best[0]:
                 best = (key, x.copy(), f, g.copy(), c.copy(), J.copy(), lam.copy(), z.copy())
 
+        stalled = 0
         last_backend = ""
         stepped = None  # (sub, ls) of the step just taken, reported once the new KKT is known
+        just_reset = False
+        short_steps = 0
         while True:
             k = kkt_now()
             record_best(k)
@@ -446,13 +464,34 @@ class _Run:
                 return np.clip(s2.d, lb - x, ub - x)
 
             ls = armijo_backtracking(phi, x, d, phi0, dphi, opt.min_alpha, opt.armijo,
-                                     soc if m else None)
+                                     soc if m else None, clip=lambda y: np.clip(y, lb, ub))
+            if not ls.ok and self.hess is not None and not just_reset \
+                    and ls.nonfinite < ls.trials:
+                self.hess.reset()  # a poor quasi-Newton matrix is the usual cause: restart it
+                just_reset = True
+                stepped = None
+                nit += 1
+                continue
             if not ls.ok:
                 status = Status.NUMERICAL_ERROR if ls.nonfinite == ls.trials else \
                     Status.LINESEARCH_FAILED
                 lam, z = sub.lam, sub.z
                 nit += 1
                 break
+            just_reset = False
+            # no progress for `stall_iter` iterations: the KKT test cannot be met (typically
+            # finite-difference noise); stop honestly instead of running out the budget
+            stalled = stalled + 1 if phi0 - ls.merit <= opt.ftol * max(1.0, abs(phi0)) else 0
+            if stalled >= opt.stall_iter:
+                status = Status.SMALL_STEP
+                lam, z = sub.lam, sub.z
+                x, f, g, c, J = ls.x, *self._eval_all(ls.x)
+                nit += 1
+                break
+            short_steps = short_steps + 1 if ls.alpha < RESET_ALPHA else 0
+            if short_steps >= RESET_AFTER and self.hess is not None:
+                self.hess.reset()
+                short_steps = 0
             x_new = ls.x
             # -- new point, Hessian update ------------------------------------------------------
             f_new, g_new, c_new, J_new = self._eval_all(x_new)
@@ -471,7 +510,7 @@ class _Run:
             stepped = (sub, ls, step_norm)
 
         # -- result ------------------------------------------------------------------------------
-        if status is not Status.SUCCESS and best is not None and not np.array_equal(best[1], x):
+        if status in BUDGET_EXITS and best is not None and not np.array_equal(best[1], x):
             _, x, f, g, c, J, lam, z = best
         k = kkt_residuals(g, J, c, cl, cu, x, lb, ub, lam, z)
         if status is Status.SUCCESS and not converged(k):  # defensive: never claim falsely

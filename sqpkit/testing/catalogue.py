@@ -58,17 +58,17 @@ STRUCTURE_TAGS = frozenset({"unconstrained", "bounds", "equality", "inequality",
 DERIVED_TAGS = STRUCTURE_TAGS | {"x0_outside_bounds", "multimodal"}
 
 #: Every tag in use; :func:`register` rejects others so that typos cannot hide a problem.
-KNOWN_TAGS = STRUCTURE_TAGS | {
-    "hs",
-    "classic",
-    "linear",
-    "infeasible",
-    "degenerate",
-    "maratos",
-    "multimodal",
-    "nonconvex",
-    "x0_outside_bounds",
+KNOWN_TAGS = DERIVED_TAGS | {
+    "hs",  # Hock & Schittkowski (1981)
+    "classic",  # other literature problems and hand-made ones
+    "linear",  # every constraint is affine (the objective may be nonlinear)
+    "infeasible",  # no feasible point: a solver must report failure
+    "degenerate",  # LICQ fails or strict complementarity fails at the solution
+    "maratos",  # full SQP steps are rejected by merit functions near the solution
+    "nonconvex",  # nonconvex: other stationary points or local minima may exist
 }
+# Derived: "multimodal" (x_local lists local minimizers that solvers reach from x0),
+# "x0_outside_bounds" (the literature's x0 violates a bound; solvers must project).
 
 _CASADI_HINT = (
     "exact derivatives of the sqpkit.testing problems need CasADi: "
