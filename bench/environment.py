@@ -127,9 +127,14 @@ def describe(argv: list[str] | None = None) -> dict[str, Any]:
         mem_gb = round(psutil.virtual_memory().total / 2**30, 1)
     except ImportError:
         pass
+    args = list(argv if argv is not None else sys.argv)
+    if args and args[0].endswith(("bench/__main__.py", "bench\\__main__.py")):
+        args[0:1] = ["python", "-m", "bench"]
+    elif args and Path(args[0]).name == "sqpkit-bench":
+        args[0] = "sqpkit-bench"
     return {
         "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-        "command": " ".join(argv if argv is not None else sys.argv),
+        "command": " ".join(args),
         "machine": {
             "node": platform.node(),
             "platform": platform.platform(),

@@ -276,11 +276,14 @@ def scaled_config(n_robots: int, horizon: int, duration: float) -> Any:
 
 
 def source_hash() -> str:
-    """Hash of the sqpkit, dmpc and bench sources: recordings are cached under it."""
+    """Hash of the sources a recording depends on (sqpkit, dmpc, and the bench modules that
+    record and compute reference optima): recordings are cached under it."""
     root = Path(__file__).resolve().parent.parent
     h = hashlib.sha256()
     for pkg in ("sqpkit", "dmpc", "bench"):
-        for f in sorted((root / pkg).rglob("*.py")):
+        files = sorted((root / pkg).rglob("*.py")) if pkg != "bench" else [
+            root / "bench" / "problems.py", root / "bench" / "casadi_dmpc.py"]
+        for f in files:
             h.update(f.relative_to(root).as_posix().encode())
             h.update(f.read_bytes())
         for f in sorted((root / pkg).rglob("*.toml")):

@@ -10,8 +10,11 @@ Stopping rules (stated in the report):
 
 * sqpkit: ``tol=1e-6`` (scaled KKT), ``constraint_tol=1e-8``, ``max_iter`` (default 200),
   ``max_time`` = the time limit.
-* SLSQP: ``ftol=1e-10``, ``maxiter=max_iter``.
-* trust-constr: ``gtol=1e-8``, ``xtol=1e-10``, ``barrier_tol=1e-8``, ``maxiter=5 max_iter``,
+* SLSQP: ``ftol=1e-8``, ``maxiter=max_iter`` (its best on ``hs`` among 1e-6, 1e-8, 1e-10, 1e-12:
+  most problems solved, none stopped by the iteration limit).
+* trust-constr: ``gtol=1e-10``, ``xtol=1e-12``, ``barrier_tol=1e-10`` (tighter than scipy's
+  1e-8 defaults, with which it stops at 1e-4 objective errors on bound-constrained problems),
+  ``maxiter=5 max_iter``,
   stopped by its callback at the time limit.
 * IPOPT: ``tol=1e-8``, ``max_iter=3000``, ``max_wall_time`` = the time limit.
 * sqpmethod (qrqp): ``tol_pr=tol_du=1e-8``, ``max_iter=max_iter``.
@@ -51,8 +54,8 @@ __all__ = [
 #: Stopping rules per family, as printed in the report.
 TOLERANCES = {
     "sqpkit": "tol=1e-6 (scaled KKT), constraint_tol=1e-8, max_iter={max_iter}, max_time={tl} s",
-    "slsqp": "ftol=1e-10, maxiter={max_iter}",
-    "trust-constr": "gtol=1e-8, xtol=1e-10, barrier_tol=1e-8, maxiter={max_iter5}, "
+    "slsqp": "ftol=1e-8 (its best on hs of 1e-6..1e-12), maxiter={max_iter}",
+    "trust-constr": "gtol=1e-10, xtol=1e-12, barrier_tol=1e-10, maxiter={max_iter5}, "
                     "stopped at {tl} s",
     "ipopt": "tol=1e-8, max_iter=3000, max_wall_time={tl} s (exact derivatives by CasADi AD)",
     "sqpmethod": "qpsol=qrqp, tol_pr=tol_du=1e-8, max_iter={max_iter} (CasADi AD)",
@@ -309,7 +312,7 @@ class SlsqpRunner(Runner):
         r = minimize(meter.wrap(nlp.fun, "nfev"), nlp.x0, method="SLSQP",
                      jac=meter.wrap(nlp.grad, "ngev") if an else None,
                      bounds=Bounds(nlp.lb, nlp.ub) if nlp.has_bounds else None,
-                     constraints=cons, options={"ftol": 1e-10, "maxiter": self.settings.max_iter})
+                     constraints=cons, options={"ftol": 1e-8, "maxiter": self.settings.max_iter})
         return Outcome(x=np.asarray(r.x, dtype=float), status=f"slsqp:{r.status}",
                        solver_success=bool(r.success), nit=int(r.get("nit", 0)),
                        message=str(r.message)[:200])
@@ -342,7 +345,7 @@ class TrustConstrRunner(Runner):
                      hess=meter.wrap(nlp.hess, "nhev") if exact else BFGS(),
                      bounds=Bounds(nlp.lb, nlp.ub) if nlp.has_bounds else None,
                      constraints=cons, callback=callback,
-                     options={"gtol": 1e-8, "xtol": 1e-10, "barrier_tol": 1e-8,
+                     options={"gtol": 1e-10, "xtol": 1e-12, "barrier_tol": 1e-10,
                               "maxiter": 5 * self.settings.max_iter})
         return Outcome(x=np.asarray(r.x, dtype=float), status=f"trust-constr:{r.status}",
                        solver_success=bool(r.success), nit=int(r.get("nit", 0)),
@@ -378,7 +381,7 @@ class CasadiRunner(Runner):
             o: dict[str, Any] = {"print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes",
                                  "ipopt.tol": 1e-8, "ipopt.max_iter": 3000,
                                  "ipopt.max_wall_time": float(s.time_limit),
-                                 "error_on_fail": False}
+                                 "error_on_fail": False, "show_eval_warnings": False}
             if spec.hessian == "lbfgs":
                 o["ipopt.hessian_approximation"] = "limited-memory"
             if spec.warm:
@@ -390,7 +393,8 @@ class CasadiRunner(Runner):
              "qpsol_options": {"print_iter": False, "print_header": False, "print_info": False,
                                "error_on_fail": False},
              "print_header": False, "print_iteration": False, "print_status": False,
-             "print_time": False, "error_on_fail": False, "max_iter": int(s.max_iter),
+             "print_time": False, "error_on_fail": False, "show_eval_warnings": False,
+             "max_iter": int(s.max_iter),
              "tol_pr": 1e-8, "tol_du": 1e-8}
         if spec.hessian == "lbfgs":
             o["hessian_approximation"] = "limited-memory"

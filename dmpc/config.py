@@ -30,7 +30,10 @@ from .reference import Reference, make_reference
 try:  # Python >= 3.11
     import tomllib
 except ModuleNotFoundError:  # pragma: no cover - Python 3.10
-    tomllib = None  # type: ignore[assignment]
+    try:
+        import tomli as tomllib  # type: ignore[no-redef]
+    except ModuleNotFoundError:
+        tomllib = None  # type: ignore[assignment]
 
 __all__ = [
     "ReferenceConfig",
@@ -682,7 +685,7 @@ def config_from_dict(
 
 def _read_toml(path: Path) -> dict:
     if tomllib is None:  # pragma: no cover
-        raise ConfigError("reading TOML needs Python >= 3.11 (tomllib).")
+        raise ConfigError("reading TOML needs Python >= 3.11 (tomllib) or the tomli package.")
     try:
         with open(path, "rb") as fh:
             return tomllib.load(fh)

@@ -178,6 +178,8 @@ class StepOutcome:
         Collision rows in the local problem.
     build_time, solve_time : float
         Seconds spent building the problem and in the local solve.
+    qp_solvers : dict
+        QP backends that served the solve (sqpkit's ``qp_solvers`` counter), if reported.
     """
 
     u: np.ndarray
@@ -192,6 +194,7 @@ class StepOutcome:
     n_collision_rows: int
     build_time: float
     solve_time: float
+    qp_solvers: Optional[dict] = None
 
 
 def _status_name(status: Any) -> str:
@@ -276,12 +279,15 @@ class RobotController:
             message = str(getattr(res, "message", ""))
             nit = int(getattr(res, "nit", 0))
             nfev = int(getattr(res, "nfev", 0))
+            served = getattr(res, "qp_solvers", None)
+            qp = dict(served) if served else None
         except Exception as exc:  # the run never crashes: count it, log it, fall back
             t2 = time.perf_counter()
             ok = False
             status = "EXCEPTION"
             message = f"{type(exc).__name__}: {exc}"
             nit = nfev = 0
+            qp = None
         if ok:
             U = np.clip(xs.reshape(lp.horizon, 3), self.lower, self.upper)
             self.prev_result = res
@@ -295,7 +301,7 @@ class RobotController:
         return StepOutcome(
             u=U[0].copy(), plan=U, prediction=pred, success=ok, fallback=not ok, status=status,
             message=message, nit=nit, nfev=nfev, n_collision_rows=int(lp.collision_steps.size),
-            build_time=t1 - t0, solve_time=t2 - t1,
+            build_time=t1 - t0, solve_time=t2 - t1, qp_solvers=qp,
         )
 
 

@@ -99,6 +99,7 @@ def compute_metrics(result: Any) -> dict:
         "hessian": cfg.solver.hessian,
         "gradient": cfg.solver.gradient,
         "qp_solver": cfg.solver.qp_solver or "default",
+        "qp_solvers_used": {str(k): int(v) for k, v in getattr(result, "qp_solvers", {}).items()},
         "collision": cfg.controller.collision,
         "exchange": cfg.controller.exchange,
         "metrics_skip_s": cfg.metrics_skip,

@@ -272,8 +272,8 @@ def plot_solver(result):
         ax2.legend(fontsize=8)
     med = float(np.median(1e3 * result.solve_time))
     ax1.axhline(med, color="k", linestyle="--", linewidth=0.9)
-    ax1.set_yscale("log")
-    ax1.set_ylabel("solve time [ms]")
+    ax1.set_ylim(0.0, 1.15 * float(np.percentile(1e3 * result.solve_time, 99.5)))
+    ax1.set_ylabel("solve time [ms]\n(99.5th percentile range)")
     ax1.legend(fontsize=7.5, ncols=3, loc="upper right")
     ax1.set_title(f"{result.config.name}: local SQP ({result.config.solver.hessian}), "
                   f"median {med:.2f} ms per robot-step (dashed)")

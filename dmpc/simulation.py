@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import json
 import time
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Optional
@@ -102,6 +103,10 @@ class SimulationResult:
         Predicted states of each plan (kept when ``keep_predictions``).
     plans : ndarray, shape (T, M, Np, 3), optional
         The input sequence each robot used at each step (kept when ``keep_predictions``).
+    qp_solvers : dict
+        How many QP subproblems each sqpkit backend served over the run.
+    messages : list of dict
+        Time, robot, status and message of the first 100 failed local solves.
     wall_time : float
         Seconds of the whole run.
     seed_entropy : int
@@ -131,6 +136,7 @@ class SimulationResult:
     messages: list = field(default_factory=list)
     predictions: Optional[np.ndarray] = None
     plans: Optional[np.ndarray] = None
+    qp_solvers: dict = field(default_factory=dict)
     _metrics: Optional[dict] = field(default=None, repr=False)
 
     @property
@@ -190,6 +196,14 @@ class SimulationResult:
                     f"{self.status[k, i]},{int(self.fallback[k, i])}"
                 )
         Path(path).write_text("\n".join(lines) + "\n")
+
+    def plot(self, kind: str = "trajectories", **kwargs):
+        """A figure of the run: ``kind`` one of :data:`dmpc.plots.FIGURES` (needs matplotlib)."""
+        from . import plots as _plots
+
+        if kind not in _plots.FIGURES:
+            raise ValueError(f"kind={kind!r}; choose one of {list(_plots.FIGURES)}.")
+        return getattr(_plots, f"plot_{kind}")(self, **kwargs)
 
     def save(self, out_dir, plots: bool = True, gif: bool = False) -> Path:
         """Write ``metrics.json``, ``config.json``, ``log.npz``, ``log.csv`` (and the figures).
@@ -321,6 +335,7 @@ class Simulation:
         preds_log = np.empty((T, M, Np + 1, 3)) if self.keep_predictions else None
         plans_log = np.empty((T, M, Np, 3)) if self.keep_predictions else None
         messages: list = []
+        qp_served: Counter = Counter()
 
         steps_iter: Any = range(T)
         bar = None
@@ -365,6 +380,8 @@ class Simulation:
                 nrows[k, i] = out.n_collision_rows
                 status[k, i] = out.status
                 fallback[k, i] = out.fallback
+                if out.qp_solvers:
+                    qp_served.update(out.qp_solvers)
                 if out.fallback and len(messages) < 100:
                     messages.append({"time": float(t), "robot": i + 1, "status": out.status,
                                      "message": out.message[:300]})
@@ -400,7 +417,7 @@ class Simulation:
             solve_time=solve_t, build_time=build_t, sqp_iterations=nit, nfev=nfev,
             collision_rows=nrows, status=status.astype(str), fallback=fallback, wall_time=wall,
             seed_entropy=entropy, leader=self.leader, messages=messages, predictions=preds_log,
-            plans=plans_log,
+            plans=plans_log, qp_solvers=dict(qp_served),
         )
 
 

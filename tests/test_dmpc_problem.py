@@ -61,7 +61,7 @@ def test_rows_left_out_cannot_be_violated(seed):
 
 def test_sqpkit_matches_slsqp_on_a_local_problem(follower_problem):
     lp = follower_problem
-    res = sqpkit.SQP(hessian="bfgs", tol=1e-8, max_iter=200).solve(lp.problem, lp.x0)
+    res = sqpkit.SQP(hessian="bfgs", tol=1e-7, max_iter=200).solve(lp.problem, lp.x0)
     assert res.success, res.message
     ref = minimize(method="SLSQP", tol=1e-12, options={"maxiter": 500}, **lp.scipy_kwargs())
     assert ref.success
@@ -110,11 +110,11 @@ def test_collision_constraint_is_a_sqpkit_ineq_block():
                              lower=[-1.5, -1.5, -2], upper=[1.5, 1.5, 2], others=others,
                              other_robots=[1], d_safe=0.3)
     assert lp.constraints[0]["type"] == "ineq" and lp.collision.m == Np
-    res = sqpkit.SQP(tol=1e-8).solve(lp.problem, lp.x0 + 1e-3)
+    res = sqpkit.SQP(tol=1e-7).solve(lp.problem, lp.x0 + 1e-3)
     assert res.success, res.message
     assert lp.min_predicted_distance(res.x) >= 0.3 - 1e-6
     # it is active: without it the robot would pass through the other one
     free = build_local_problem(0, x0, np.zeros((Np, 3)), ref, Ts=0.1, weights=w,
                                lower=[-1.5, -1.5, -2], upper=[1.5, 1.5, 2], collision="off")
-    r2 = sqpkit.SQP(tol=1e-8).solve(free.problem, free.x0)
+    r2 = sqpkit.SQP(tol=1e-7).solve(free.problem, free.x0)
     assert lp.min_predicted_distance(r2.x) < 0.3

@@ -1,0 +1,230 @@
+"""Tests of the bench: the symbolic DMPC model, the measurements, the quick profile on every
+executor (identical results apart from timings), resuming, and the report."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import bench  # noqa: F401  (pins the BLAS threads)
+from bench import cli, problems, summary
+from bench.runner import comparable, read_run
+
+casadi = pytest.importorskip("casadi")
+dmpc = pytest.importorskip("dmpc")
+
+
+# ---------------------------------------------------------------------- symbolic DMPC model
+def _random_local_problem(rng, collision, Np=7):
+    cfg = dmpc.ScenarioConfig()
+    K = Np + 1
+    ref = rng.normal(size=(K, 3))
+    ref[:, 2] *= 4.0  # headings beyond +-pi exercise the wrapping
+    nb = (0, 2)
+    preds = rng.normal(size=(2, K, 3))
+    offs = 0.3 * rng.normal(size=(2, K, 3))
+    others = 0.8 * rng.normal(size=(3, K, 3))
+    lp = dmpc.build_local_problem(
+        1, np.array([0.3, -0.2, 2.5]), rng.normal(size=(Np, 3)), ref, Ts=0.1,
+        weights=cfg.weights.matrices(), lower=cfg.bounds.lower, upper=cfg.bounds.upper,
+        neighbours=nb, neighbour_predictions=preds, consensus_offsets=offs, others=others,
+        other_robots=[0, 2, 3], d_safe=0.5, collision=collision, penalty_weight=1000.0,
+        activation_margin=2.0)
+    return lp
+
+
+@pytest.mark.parametrize("collision", ["constraint", "penalty", "off"])
+def test_casadi_model_matches_dmpc(collision):
+    from bench.casadi_dmpc import LocalNLPTemplate
+
+    rng = np.random.default_rng(7)
+    for trial in range(3):
+        lp = _random_local_problem(rng, collision)
+        assert collision == "off" or lp.collision_steps.size > 0
+        tpl = LocalNLPTemplate(lp.horizon, lp.Ts, lp.weights, 2, (0, 2, 3), lp.d_safe,
+                               collision, 1000.0)
+        F = tpl.functions()
+        args = tpl.parameters(lp)
+        for _ in range(4):
+            # points inside and well outside the input box, near and far from the others
+            u = rng.uniform(-3.0, 3.0, size=lp.n)
+            f_np, g_np = lp.cost.fun(u), lp.cost.jac(u)
+            f_ca = float(F["obj"](u, args["p"]))
+            g_ca = F["obj_grad"](u, args["p"]).full().ravel()
+            assert f_ca == pytest.approx(f_np, rel=1e-12)
+            np.testing.assert_allclose(g_ca, g_np, rtol=1e-10, atol=1e-10 * np.abs(g_np).max())
+            np.testing.assert_allclose(F["states"](u, args["p"]).full(), lp.predict(u),
+                                       rtol=1e-12, atol=1e-12)
+            if collision == "constraint":
+                on = np.isfinite(args["lbg"])
+                c_ca = F["cons"](u, args["p"]).full().ravel()[on]
+                J_ca = F["cons_jac"](u, args["p"]).full()[on]
+                # casadi rows are (robot slot, step) ordered like dmpc's selection
+                np.testing.assert_allclose(c_ca, lp.collision.fun(u), rtol=1e-12, atol=1e-12)
+                np.testing.assert_allclose(J_ca, lp.collision.jac(u), rtol=1e-10, atol=1e-10)
+
+
+def test_gauss_newton_hess_lag_matches_dmpc():
+    from bench.casadi_dmpc import LocalNLPTemplate
+
+    rng = np.random.default_rng(3)
+    lp = _random_local_problem(rng, "constraint")
+    tpl = LocalNLPTemplate(lp.horizon, lp.Ts, lp.weights, 2, (0, 2, 3), lp.d_safe,
+                           "constraint", 1000.0)
+    H = tpl.gauss_newton_hess_lag()
+    args = tpl.parameters(lp)
+    u = rng.uniform(-1.5, 1.5, size=lp.n)
+    H_ca = H(u, args["p"], 1.0, np.zeros(tpl.m)).full()
+    np.testing.assert_allclose(H_ca, lp.cost.hess_gn(u), rtol=1e-10, atol=1e-9)
+
+
+# ---------------------------------------------------------------------- measurements
+def test_kkt_residual_and_violation_on_known_optimum():
+    from sqpkit import testing
+
+    nlp = problems.hs_nlp("hs071")
+    x_star = np.array(testing.get("hs071").x_star)
+    assert problems.violation(nlp, x_star) < 1e-7
+    assert problems.kkt_residual(nlp, x_star) < 1e-6
+    assert problems.kkt_residual(nlp, nlp.x0) > 1e-2
+    rel = problems.relative_error(float(nlp.fun(x_star)), nlp.f_star)
+    assert problems.is_success(rel, problems.violation(nlp, x_star))
+    assert not problems.is_success(problems.relative_error(nlp.fun(nlp.x0), nlp.f_star), 0.0)
+
+
+def test_summary_helpers():
+    assert summary.sgm([1.0, 1.0, 1.0], shift=0.0) == pytest.approx(1.0)
+    assert summary.sgm([1.0, 100.0], shift=0.0) == pytest.approx(10.0)
+    xs = [5, 10, 20, 40]
+    assert summary.loglog_slope(xs, [3.0 * x ** 1.7 for x in xs]) == pytest.approx(1.7)
+    recs = [{"set": "s", "problem": p, "solver": s, "success": ok, "t_total": t}
+            for p, s, ok, t in [("a", "x", True, 1.0), ("a", "y", True, 2.0),
+                                ("b", "x", False, 0.1), ("b", "y", True, 3.0)]]
+    taus, rho = summary.performance_profile(recs, "s", ["x", "y"], lambda r: r["t_total"])
+    assert rho["x"][0] == pytest.approx(0.5)  # best on a, failed on b
+    assert rho["y"][0] == pytest.approx(0.5)  # best on b (the only one to solve it)
+    assert rho["y"][-1] == pytest.approx(1.0)
+    assert rho["x"][-1] == pytest.approx(0.5)
+
+
+# ---------------------------------------------------------------------- quick profile
+def _run(tmp: Path, *extra: str) -> Path:
+    out = tmp / "runs"
+    code = cli.main(["run", "--quick", "--out", str(out), "--no-progress", *extra])
+    assert code == 0
+    files = sorted(out.glob("*.jsonl"))
+    assert len(files) == 1
+    return files[0]
+
+
+def _comparable_records(path: Path) -> list[dict]:
+    return [comparable(r) for r in read_run(path)["records"]]
+
+
+@pytest.fixture(scope="module")
+def quick_runs(tmp_path_factory):
+    """The quick profile run serially and on the process pool (2 workers)."""
+    serial = _run(tmp_path_factory.mktemp("serial"), "--executor", "serial")
+    process = _run(tmp_path_factory.mktemp("process"), "--executor", "process", "--jobs", "2")
+    return serial, process
+
+
+def test_quick_profile_identical_across_executors(quick_runs):
+    serial, process = quick_runs
+    a, b = _comparable_records(serial), _comparable_records(process)
+    assert len(a) == len(b) > 0
+    assert a == b
+
+
+def test_quick_profile_records(quick_runs):
+    serial, _ = quick_runs
+    run = read_run(serial)
+    header, records = run["header"], run["records"]
+    env = header["environment"]
+    assert env["packages"]["numpy"] and env["machine"]["cpu"]
+    assert "commit" in env["git"]
+    assert env["threads"]["env"]["OMP_NUM_THREADS"] == "1"
+    assert run["footers"] and run["footers"][-1]["elapsed_s"] > 0
+    sets = {r["set"] for r in records}
+    assert sets == {"hs", "dmpc", "scaled", "closed-loop"}
+    needed = {"status", "success", "f", "viol", "kkt", "nit", "nfev", "ngev", "t_total",
+              "t_eval", "t_qp"}
+    for r in records:
+        if r["set"] != "closed-loop":
+            assert needed <= set(r), r["key"]
+            assert r["t_total"] > 0
+            if r["family"] == "sqpkit":
+                assert r["nqp"] >= 1 and r["t_qp"] is not None
+    # the DMPC sequences are replayed in order, every step recorded
+    steps = [r["step"] for r in records if r["key"] == "dmpc|dmpc-h5-r1|slsqp-an"]
+    assert steps == list(range(len(steps))) and len(steps) == 6
+    # on these easy problems everyone succeeds with analytic gradients
+    hs = [r for r in records if r["set"] == "hs" and r["solver"] in ("sqpkit-daqp-an-bfgs",
+                                                                      "slsqp-an")]
+    assert hs and all(r["success"] for r in hs)
+    cl = [r for r in records if r["set"] == "closed-loop"]
+    assert {r["solver"] for r in cl} == {"sqpkit-daqp-an-bfgs-warm", "slsqp-fd", "slsqp-an"}
+    assert all(r["robot_steps"] == 50 and r["t_solve_p95"] >= r["t_solve_median"] for r in cl)
+
+
+def test_report_from_quick_run(quick_runs, tmp_path):
+    from bench.report import write_report
+
+    serial, _ = quick_runs
+    page = write_report(serial, tmp_path / "report")
+    text = page.read_text()
+    assert "## Hock-Schittkowski problems" in text
+    assert "## DMPC closed loop, side by side" in text
+    assert "## QP backends" in text
+    assert "sqpkit >= SLSQP" in text
+    figs = {p.name for p in (tmp_path / "report" / "figures").glob("*.png")}
+    assert {"hs_profile_time.png", "hs_profile_evals.png", "scaling.png",
+            "closed_loop.png"} <= figs
+    for name in figs:
+        assert f"figures/{name}" in text
+    assert (tmp_path / "report" / "run.jsonl").exists()
+
+
+def test_resume_skips_done_items(tmp_path):
+    args = ["--set", "hs", "--problems", "hs006,hs071,hs035", "--solvers", "slsqp-an,"
+            "sqpkit-daqp-an-bfgs", "--executor", "serial"]
+    path = _run(tmp_path, *args)
+    full = _comparable_records(path)
+    lines = path.read_text().splitlines()
+    # cut the file after two items, the last one half written: an interrupted run
+    item_lines = [i for i, line in enumerate(lines) if json.loads(line)["type"] == "item"]
+    cut = lines[: item_lines[2]] + [lines[item_lines[2]][:40]]
+    path.write_text("\n".join(cut) + "\n")
+    assert len(read_run(path)["items"]) == 2
+    assert cli.main(["run", "--quick", "--out", str(path.parent), "--no-progress", *args,
+                     "--resume", str(path)]) == 0
+    assert _comparable_records(path) == full
+
+
+def test_dask_local_cluster_matches_serial(tmp_path):
+    pytest.importorskip("distributed")
+    args = ["--set", "hs,closed-loop", "--problems", "hs006,hs071", "--solvers",
+            "slsqp-an,sqpkit-daqp-an-bfgs,sqpkit-daqp-an-bfgs-warm"]
+    serial = _run(tmp_path / "s", *args, "--executor", "serial")
+    dask_run = _run(tmp_path / "d", *args, "--executor", "dask", "--jobs", "2")
+    a, b = _comparable_records(serial), _comparable_records(dask_run)
+    assert len(a) == 5 and a == b
+    assert read_run(dask_run)["header"]["executor"] == "dask"
+
+
+def test_cli_list_and_bad_set(capsys):
+    assert cli.main(["list", "--profile", "quick"]) == 0
+    assert "sqpkit-daqp-an-bfgs" in capsys.readouterr().out
+    with pytest.raises(SystemExit):
+        cli.main(["run", "--set", "nope"])
+
+
+def test_every_record_value_is_json_plain(quick_runs):
+    serial, _ = quick_runs
+    for r in read_run(serial)["records"]:
+        for k, v in r.items():
+            assert not (isinstance(v, float) and not math.isfinite(v)), k
