@@ -22,7 +22,7 @@ from scipy.optimize import OptimizeResult
 from .derivatives import Evaluator
 from .exceptions import ProblemDefinitionError, SQPError
 from .hessian import BFGS, SR1, HessianApproximation, convexify
-from .kkt import kkt_residuals
+from .kkt import kkt_residuals, refine_multipliers
 from .linesearch import armijo_backtracking
 from .merit import L1Merit, l1_violation
 from .problem import Problem
@@ -40,6 +40,8 @@ RESET_AFTER = 5
 #: objective among points with scaled violation <= NEARLY_FEASIBLE, else the least violation.
 BUDGET_EXITS = (Status.MAX_ITER, Status.MAX_TIME, Status.CALLBACK_STOP)
 NEARLY_FEASIBLE = 1e-6
+#: QP multipliers above ELASTIC_TRIGGER * max(1, ||grad f||) switch the step to elastic mode.
+ELASTIC_TRIGGER = 1e6
 #: Elastic weight: at least this, and at least the merit penalty, on entering elastic mode.
 ELASTIC_WEIGHT_MIN = 1e2
 #: Elastic weight is multiplied by this while the linearisation stays inconsistent ...
@@ -298,6 +300,16 @@ class _Run:
     def _lagrangian_grad(self, g: np.ndarray, J: np.ndarray, lam: np.ndarray) -> np.ndarray:
         return g - J.T @ lam if J.size else g.copy()
 
+    def _refined(self, g, J, c, x, lam, z, k):
+        """Multipliers re-estimated on the active set, kept if they verify KKT better."""
+        ev = self.ev
+        lam2, z2 = refine_multipliers(g, J, c, ev.cl, ev.cu, x, self.problem.lb, self.problem.ub)
+        k2 = kkt_residuals(g, J, c, ev.cl, ev.cu, x, self.problem.lb, self.problem.ub, lam2, z2)
+        if max(k2["scaled_stationarity"], k2["scaled_complementarity"]) < max(
+                k["scaled_stationarity"], k["scaled_complementarity"]):
+            return lam2, z2, k2
+        return lam, z, k
+
     def _report(self, nit: int, f: float, k: dict[str, float], stepped: tuple, mu: float,
                 history: list[dict[str, Any]]) -> bool:
         """Iteration table, history and callback after a step; True if the callback stops."""
@@ -410,6 +422,17 @@ class _Run:
                 status = Status.QP_FAILED
                 self.qp_attempts = sub.attempts
                 break
+            if not sub.elastic and m and float(np.max(np.abs(sub.lam))) > ELASTIC_TRIGGER * max(
+                    1.0, float(np.max(np.abs(g)))):
+                # multipliers this large mean the linearisation is nearly inconsistent (typical
+                # of an infeasible problem): take the elastic step, which bounds them by rho
+                rho = max(rho, ELASTIC_TRIGGER * max(1.0, float(np.max(np.abs(g)))))
+                sub_el = self.sqp._qp.solve(B, g, J, c, cl, cu, lb - x, ub - x, rho, warm_qp,
+                                            elastic=True)
+                nqp += 1
+                qp_time += sub_el.time
+                if sub_el.ok:
+                    sub = sub_el
             # elastic mode with an inconsistent linearisation: steer towards feasibility
             while sub.elastic and sub.lin_violation > 0.0 and v > 0.0 and \
                     v - sub.lin_violation < 0.1 * v and rho < ELASTIC_WEIGHT_MAX:
@@ -439,8 +462,11 @@ class _Run:
             if step_norm <= opt.xtol * (1.0 + float(np.max(np.abs(x)))):
                 lam, z = sub.lam, sub.z
                 k = kkt_now()
+                if not converged(k):
+                    lam, z, k = self._refined(g, J, c, x, lam, z, k)
                 status = Status.SUCCESS if converged(k) else Status.SMALL_STEP
-                if status is not Status.SUCCESS and sub.elastic:
+                if status is not Status.SUCCESS and sub.elastic and \
+                        k["feasibility_scaled"] > opt.constraint_tol:
                     status = Status.INFEASIBLE
                 nit += 1
                 break
@@ -473,9 +499,11 @@ class _Run:
                 nit += 1
                 continue
             if not ls.ok:
-                status = Status.NUMERICAL_ERROR if ls.nonfinite == ls.trials else \
-                    Status.LINESEARCH_FAILED
-                lam, z = sub.lam, sub.z
+                # no descent left: the point may be optimal with inexact QP multipliers
+                lam, z, k = self._refined(g, J, c, x, sub.lam, sub.z, kkt_now())
+                status = Status.SUCCESS if converged(k) else (
+                    Status.NUMERICAL_ERROR if ls.nonfinite == ls.trials else
+                    Status.LINESEARCH_FAILED)
                 nit += 1
                 break
             just_reset = False
@@ -483,9 +511,10 @@ class _Run:
             # finite-difference noise); stop honestly instead of running out the budget
             stalled = stalled + 1 if phi0 - ls.merit <= opt.ftol * max(1.0, abs(phi0)) else 0
             if stalled >= opt.stall_iter:
-                status = Status.SMALL_STEP
                 lam, z = sub.lam, sub.z
                 x, f, g, c, J = ls.x, *self._eval_all(ls.x)
+                lam, z, k = self._refined(g, J, c, x, lam, z, kkt_now())
+                status = Status.SUCCESS if converged(k) else Status.SMALL_STEP
                 nit += 1
                 break
             short_steps = short_steps + 1 if ls.alpha < RESET_ALPHA else 0

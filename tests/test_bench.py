@@ -90,7 +90,7 @@ def test_kkt_residual_and_violation_on_known_optimum():
     x_star = np.array(testing.get("hs071").x_star)
     assert problems.violation(nlp, x_star) < 1e-7
     assert problems.kkt_residual(nlp, x_star) < 1e-6
-    assert problems.kkt_residual(nlp, nlp.x0) > 1e-2
+    assert problems.kkt_residual(nlp, np.array([2.0, 3.0, 3.0, 2.0])) > 1e-2  # interior
     rel = problems.relative_error(float(nlp.fun(x_star)), nlp.f_star)
     assert problems.is_success(rel, problems.violation(nlp, x_star))
     assert not problems.is_success(problems.relative_error(nlp.fun(nlp.x0), nlp.f_star), 0.0)
@@ -212,7 +212,7 @@ def test_dask_local_cluster_matches_serial(tmp_path):
     serial = _run(tmp_path / "s", *args, "--executor", "serial")
     dask_run = _run(tmp_path / "d", *args, "--executor", "dask", "--jobs", "2")
     a, b = _comparable_records(serial), _comparable_records(dask_run)
-    assert len(a) == 5 and a == b
+    assert len(a) == 6 and a == b  # 2 hs problems x 2 solvers + 2 closed loops
     assert read_run(dask_run)["header"]["executor"] == "dask"
 
 

@@ -33,6 +33,12 @@ DEFAULT_OPTIONS: dict[str, dict[str, Any]] = {
         "check_duality_gap": True,
         "eps_duality_gap_abs": 1e-9,
         "eps_duality_gap_rel": 0.0,
+        "max_iter": 500,
+    },
+    "highs": {
+        "primal_feasibility_tolerance": 1e-10,
+        "dual_feasibility_tolerance": 1e-10,
+        "output_flag": False,
     },
     "qpalm": {"eps_abs": 1e-9, "eps_rel": 1e-9, "max_iter": 50_000},
     "scs": {"eps_abs": 1e-9, "eps_rel": 1e-9, "max_iters": 100_000},

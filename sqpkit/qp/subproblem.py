@@ -82,19 +82,20 @@ class QPSubproblemSolver:
         self.check_tol = check_tol
 
     def _acceptable(self, qp: QPData, ans: QPAnswer) -> bool:
+        """Check the answer's residuals against the size of the terms they balance."""
         check_answer(qp, ans)
         if not ans.found:
             return False
         tol = self.check_tol
-        xs = max(1.0, float(np.max(np.abs(ans.x))))
-        scale_d = 1.0 + float(np.max(np.abs(qp.q), initial=0.0)) + float(
-            np.max(np.abs(qp.P), initial=0.0)
-        ) * xs
-        mults = max(1.0, float(np.max(np.abs(ans.lam), initial=0.0)),
-                    float(np.max(np.abs(ans.z), initial=0.0)))
+        x, lam, z = ans.x, ans.lam, ans.z
+        xs = 1.0 + float(np.max(np.abs(x)))
+        terms = 1.0 + max(float(np.max(np.abs(qp.q))), float(np.max(np.abs(qp.P @ x))),
+                          float(np.max(np.abs(z))),
+                          float(np.max(np.abs(qp.C.T @ lam))) if qp.m else 0.0)
+        mults = 1.0 + max(float(np.max(np.abs(lam), initial=0.0)), float(np.max(np.abs(z))))
         return (
             ans.primal_residual <= tol * xs
-            and ans.dual_residual <= tol * scale_d
+            and ans.dual_residual <= tol * terms
             and ans.complementarity <= tol * mults * xs
         )
 
@@ -110,14 +111,21 @@ class QPSubproblemSolver:
         du: np.ndarray,
         rho: float,
         warm: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+        elastic: bool = False,
     ) -> SubproblemResult:
-        """Solve the SQP subproblem; returns the first answer that passes the check."""
+        """Solve the SQP subproblem; returns the first answer that passes the check.
+
+        With ``elastic=True`` only the elastic QP is solved.
+        """
         qp = QPData(P=B, q=g, C=J, l=cl - c, u=cu - c, lb=dl, ub=du)
         res = SubproblemResult(ok=False)
-        for backend in [self.primary, *self.fallbacks]:
-            out = self._try(backend, qp, warm, res)
-            if out is not None:
-                return out
+        backends = [self.primary, *self.fallbacks]
+        if not elastic:  # a backend failing on a consistent QP: the others may not
+            for backend in backends:
+                out = self._try(backend, qp, warm, res)
+                if out is not None:
+                    return out
+        for backend in backends:  # inconsistent linearisation: the elastic QP
             out = self._try_elastic(backend, qp, rho, res)
             if out is not None:
                 return out
