@@ -92,11 +92,17 @@ def fd_jacobian(
     return J
 
 
+def _same(x: np.ndarray, key: np.ndarray | None) -> bool:
+    """Whether ``x`` is the cached point (identity first: the SQP loop passes the same arrays)."""
+    return key is not None and (x is key or np.array_equal(x, key))
+
+
 class Evaluator:
     """Evaluates a :class:`Problem` with counting, caching at the last point, and shape checks.
 
     The constraint blocks are stacked into ``c(x)`` with bounds ``cl <= c(x) <= cu``; sizes are
-    probed at ``x0`` (that evaluation is counted and cached).
+    probed at ``x0`` (that evaluation is counted and cached). Cache keys are the arrays passed
+    in, which the solver never modifies in place; callers must not either.
     """
 
     def __init__(self, problem: Problem, x0: np.ndarray, rel_step: float | None = None):
@@ -185,7 +191,7 @@ class Evaluator:
                     "jac=True means fun returns (f, grad); it returned something else."
                 ) from None
             self._g = self._check_grad(g, "fun (gradient part)")
-            self._gx = x.copy()
+            self._gx = x
             self.njev += 1
         else:
             f = out
@@ -195,7 +201,7 @@ class Evaluator:
             raise ProblemDefinitionError(
                 f"fun must return a scalar; it returned shape {np.shape(f)}."
             ) from None
-        self._fx = x.copy()
+        self._fx = x
 
     def _check_grad(self, g: Any, which: str) -> np.ndarray:
         g = np.asarray(g, dtype=float).reshape(-1) if np.size(g) == self.n else np.asarray(g)
@@ -207,13 +213,13 @@ class Evaluator:
 
     def f(self, x: np.ndarray) -> float:
         """Objective value (cached at the last point)."""
-        if self._fx is None or not np.array_equal(x, self._fx):
+        if not _same(x, self._fx):
             self._eval_fun(x)
         return self._f
 
     def grad(self, x: np.ndarray) -> np.ndarray:
         """Objective gradient, shape (n,)."""
-        if self._gx is not None and np.array_equal(x, self._gx):
+        if _same(x, self._gx):
             return self._g  # type: ignore[return-value]
         p = self.problem
         if p.jac is True:
@@ -229,13 +235,13 @@ class Evaluator:
                 return np.array([float(np.asarray(self._user("fun", p.fun, z, *p.args)).item())])
 
             self._g = fd_jacobian(fvec, x, np.array([f0]), p.jac, self.lb, self.ub, self.rel_step)[0]
-        self._gx = x.copy()
+        self._gx = x
         return self._g  # type: ignore[return-value]
 
     # -- constraints -------------------------------------------------------------------------
     def cons(self, x: np.ndarray) -> np.ndarray:
         """Stacked constraint values, shape (m,)."""
-        if self._cx is not None and np.array_equal(x, self._cx):
+        if _same(x, self._cx):
             return self._c
         if self.m:
             vals = [self._call_block(b, x) for b in self.problem.blocks]
@@ -247,12 +253,12 @@ class Evaluator:
                     )
             self._c = np.concatenate(vals)
         self.ncev += 1
-        self._cx = x.copy()
+        self._cx = x
         return self._c
 
     def cjac(self, x: np.ndarray) -> np.ndarray:
         """Stacked constraint Jacobian, shape (m, n)."""
-        if self._Jx is not None and np.array_equal(x, self._Jx):
+        if _same(x, self._Jx):
             return self._J
         J = np.empty((self.m, self.n))
         c = self.cons(x)
@@ -279,7 +285,7 @@ class Evaluator:
 
                 J[sl] = fd_jacobian(cvec, x, c[sl], b.jac, self.lb, self.ub, self.rel_step)
         self._J = J
-        self._Jx = x.copy()
+        self._Jx = x
         return J
 
     # -- Hessian of the Lagrangian -----------------------------------------------------------

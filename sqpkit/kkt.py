@@ -4,28 +4,65 @@ from __future__ import annotations
 
 import numpy as np
 
-from .qp.base import _side_residuals
-
-__all__ = ["kkt_residuals", "scaled_violation"]
+__all__ = ["KKT", "kkt_residuals", "scaled_violation", "refine_multipliers"]
 
 
 def scaled_violation(
     c: np.ndarray, cl: np.ndarray, cu: np.ndarray, x: np.ndarray, lb: np.ndarray, ub: np.ndarray
 ) -> tuple[float, float]:
     """(max violation, max violation relative to ``max(1, |bound|)``) of rows and bounds."""
-    worst = worst_rel = 0.0
-    for val, lo, up in ((c, cl, cu), (x, lb, ub)):
-        if val.size == 0:
-            continue
-        v_lo = lo - val
-        v_up = val - up
-        viol = np.maximum(v_lo, v_up)
-        if float(np.max(viol)) <= 0.0:
-            continue
-        bound = np.where(v_lo > v_up, np.abs(lo), np.abs(up))
-        worst = max(worst, float(np.max(viol)))
-        worst_rel = max(worst_rel, float(np.max(viol / np.maximum(bound, 1.0))))
-    return worst, worst_rel
+    k = KKT(cl, cu, lb, ub)
+    v = np.concatenate((c, x))
+    return k.violation(v - k.lo, k.up - v)
+
+
+class KKT:
+    """KKT residuals for fixed bounds ``cl <= c(x) <= cu``, ``lb <= x <= ub``.
+
+    Rows and bounds are stacked once, so that each evaluation is a handful of vector operations
+    (it runs every SQP iteration).
+    """
+
+    def __init__(self, cl: np.ndarray, cu: np.ndarray, lb: np.ndarray, ub: np.ndarray):
+        self.m = cl.size
+        self.lo = np.concatenate((cl, lb))
+        self.up = np.concatenate((cu, ub))
+        self.lo_scale = np.where(np.isfinite(self.lo), np.maximum(1.0, np.abs(self.lo)), 1.0)
+        self.up_scale = np.where(np.isfinite(self.up), np.maximum(1.0, np.abs(self.up)), 1.0)
+
+    def violation(self, s_lo: np.ndarray, s_up: np.ndarray) -> tuple[float, float]:
+        worst = -min(s_lo.min(), s_up.min(), 0.0)
+        if worst == 0.0:
+            return 0.0, 0.0
+        rel = -min((s_lo / self.lo_scale).min(), (s_up / self.up_scale).min(), 0.0)
+        return float(worst), float(rel)
+
+    def __call__(self, g: np.ndarray, J: np.ndarray, c: np.ndarray, x: np.ndarray,
+                 lam: np.ndarray, z: np.ndarray) -> dict[str, float]:
+        r = g - z
+        if self.m:
+            r -= J.T @ lam
+            v = np.concatenate((c, x))
+            mult = np.concatenate((lam, z))
+        else:
+            v, mult = x, z
+        s_lo = v - self.lo
+        s_up = self.up - v
+        slack = np.abs(np.where(mult > 0, s_lo, s_up))
+        slack[slack == np.inf] = 1.0
+        comp = float((np.abs(mult) * slack).max())
+        stat = float(np.abs(r).max())
+        feas, feas_rel = self.violation(s_lo, s_up)
+        scale = max(1.0, float(np.abs(g).max()))
+        return {
+            "stationarity": stat,
+            "feasibility": feas,
+            "feasibility_scaled": feas_rel,
+            "complementarity": comp,
+            "scale": scale,
+            "scaled_stationarity": stat / scale,
+            "scaled_complementarity": comp / scale,
+        }
 
 
 def kkt_residuals(
@@ -52,24 +89,7 @@ def kkt_residuals(
         stationarity and complementarity are divided in ``scaled_stationarity`` and
         ``scaled_complementarity``.
     """
-    r = g - z
-    if J.size:
-        r -= J.T @ lam
-    stat = float(np.max(np.abs(r)))
-    _, comp_c = _side_residuals(lam, c, cl, cu)
-    _, comp_x = _side_residuals(z, x, lb, ub)
-    comp = max(comp_c, comp_x)
-    feas, feas_rel = scaled_violation(c, cl, cu, x, lb, ub)
-    scale = max(1.0, float(np.max(np.abs(g))))
-    return {
-        "stationarity": stat,
-        "feasibility": feas,
-        "feasibility_scaled": feas_rel,
-        "complementarity": comp,
-        "scale": scale,
-        "scaled_stationarity": stat / scale,
-        "scaled_complementarity": comp / scale,
-    }
+    return KKT(cl, cu, lb, ub)(g, J, c, x, lam, z)
 
 
 #: Rows and bounds within this relative distance of a side count as active when refining.

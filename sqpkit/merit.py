@@ -59,7 +59,7 @@ class L1Merit:
         ``mu`` must exceed the largest multiplier (exactness of the l1 penalty, N&W Theorem 17.3)
         and satisfy N&W eq. (18.36) with the predicted violation decrease ``v - lin_v``.
         """
-        need = float(np.max(np.abs(lam), initial=0.0))
+        need = float(np.abs(lam).max()) if lam.size else 0.0
         dv = v - lin_v
         if dv > 0.0:
             dBd = float(d @ B @ d)

@@ -22,7 +22,7 @@ from scipy.optimize import OptimizeResult
 from .derivatives import Evaluator
 from .exceptions import ProblemDefinitionError, SQPError
 from .hessian import BFGS, SR1, HessianApproximation, convexify
-from .kkt import kkt_residuals, refine_multipliers
+from .kkt import KKT, refine_multipliers
 from .linesearch import armijo_backtracking
 from .merit import L1Merit, l1_violation
 from .problem import Problem
@@ -270,6 +270,7 @@ class _Run:
             x = np.clip(x, lb, ub)
         self.x = x
         self.ev = Evaluator(problem, x, self.opt.finite_diff_rel_step)
+        self.kkt = KKT(self.ev.cl, self.ev.cu, lb, ub)
         self.hess = _make_hessian(sqp.hessian)
         if self.hess is None and not problem.has_hessian:
             raise ProblemDefinitionError(
@@ -291,7 +292,7 @@ class _Run:
             if not np.isfinite(f):
                 return np.inf
             c = ev.cons(x)
-            if not np.all(np.isfinite(c)):
+            if not np.isfinite(c).all():
                 return np.inf
             return merit.value(f, l1_violation(c, ev.cl, ev.cu))
 
@@ -304,7 +305,7 @@ class _Run:
         """Multipliers re-estimated on the active set, kept if they verify KKT better."""
         ev = self.ev
         lam2, z2 = refine_multipliers(g, J, c, ev.cl, ev.cu, x, self.problem.lb, self.problem.ub)
-        k2 = kkt_residuals(g, J, c, ev.cl, ev.cu, x, self.problem.lb, self.problem.ub, lam2, z2)
+        k2 = self.kkt(g, J, c, x, lam2, z2)
         if max(k2["scaled_stationarity"], k2["scaled_complementarity"]) < max(
                 k["scaled_stationarity"], k["scaled_complementarity"]):
             return lam2, z2, k2
@@ -373,7 +374,7 @@ class _Run:
                   f"{'penalty':>9} {'qp ms':>7} qp")
 
         def kkt_now() -> dict[str, float]:
-            return kkt_residuals(g, J, c, cl, cu, x, lb, ub, lam, z)
+            return self.kkt(g, J, c, x, lam, z)
 
         def converged(k: dict[str, float]) -> bool:
             return (k["scaled_stationarity"] <= opt.tol and k["scaled_complementarity"] <= opt.tol
@@ -383,8 +384,8 @@ class _Run:
             nonlocal best
             viol = k["feasibility_scaled"]
             key = (0, f) if viol <= max(opt.constraint_tol, NEARLY_FEASIBLE) else (1, viol)
-            if best is None or key < best[0]:
-                best = (key, x.copy(), f, g.copy(), c.copy(), J.copy(), lam.copy(), z.copy())
+            if best is None or key < best[0]:  # (the arrays are never modified in place)
+                best = (key, x, f, g, c, J, lam, z)
 
         stalled = 0
         last_backend = ""
@@ -422,11 +423,11 @@ class _Run:
                 status = Status.QP_FAILED
                 self.qp_attempts = sub.attempts
                 break
-            if not sub.elastic and m and float(np.max(np.abs(sub.lam))) > ELASTIC_TRIGGER * max(
-                    1.0, float(np.max(np.abs(g)))):
+            lam_trigger = ELASTIC_TRIGGER * k["scale"]
+            if not sub.elastic and m and float(np.abs(sub.lam).max()) > lam_trigger:
                 # multipliers this large mean the linearisation is nearly inconsistent (typical
                 # of an infeasible problem): take the elastic step, which bounds them by rho
-                rho = max(rho, ELASTIC_TRIGGER * max(1.0, float(np.max(np.abs(g)))))
+                rho = max(rho, lam_trigger)
                 sub_el = self.sqp._qp.solve(B, g, J, c, cl, cu, lb - x, ub - x, rho, warm_qp,
                                             elastic=True)
                 nqp += 1
@@ -456,10 +457,10 @@ class _Run:
                 merit.mu = max(merit.mu, min(rho, ELASTIC_WEIGHT_MAX))
             merit.update(g, d, B, v, lin_v, sub.lam)
             dphi = merit.directional_derivative(g, d, v, lin_v)
-            step_norm = float(np.max(np.abs(d), initial=0.0))
+            step_norm = float(np.abs(d).max())
 
             # -- negligible step: the QP multipliers decide ------------------------------------
-            if step_norm <= opt.xtol * (1.0 + float(np.max(np.abs(x)))):
+            if step_norm <= opt.xtol * (1.0 + float(np.abs(x).max())):
                 lam, z = sub.lam, sub.z
                 k = kkt_now()
                 if not converged(k):
@@ -524,7 +525,7 @@ class _Run:
             x_new = ls.x
             # -- new point, Hessian update ------------------------------------------------------
             f_new, g_new, c_new, J_new = self._eval_all(x_new)
-            if not (np.all(np.isfinite(g_new)) and np.all(np.isfinite(J_new))):
+            if not (np.isfinite(g_new).all() and np.isfinite(J_new).all()):
                 status = Status.NUMERICAL_ERROR
                 nit += 1
                 break
@@ -541,7 +542,7 @@ class _Run:
         # -- result ------------------------------------------------------------------------------
         if status in BUDGET_EXITS and best is not None and not np.array_equal(best[1], x):
             _, x, f, g, c, J, lam, z = best
-        k = kkt_residuals(g, J, c, cl, cu, x, lb, ub, lam, z)
+        k = self.kkt(g, J, c, x, lam, z)
         if status is Status.SUCCESS and not converged(k):  # defensive: never claim falsely
             status = Status.SMALL_STEP
         total = time.perf_counter() - self.t0

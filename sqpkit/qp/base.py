@@ -86,7 +86,7 @@ class QPBackend(abc.ABC):
         return f"{type(self).__name__}({self.name!r})"
 
 
-def _side_residuals(
+def side_residuals(
     mult: np.ndarray, val: np.ndarray, lo: np.ndarray, up: np.ndarray
 ) -> tuple[float, float]:
     """(primal violation, complementarity) of ``lo <= val <= up`` with signed multipliers.
@@ -97,31 +97,43 @@ def _side_residuals(
     """
     if mult.size == 0:
         return 0.0, 0.0
-    prim = max(float(np.max(np.maximum(lo - val, val - up))), 0.0)
-    slack = np.abs(np.where(mult > 0, val - lo, up - val))
-    slack[np.isinf(slack)] = 1.0
-    return prim, float(np.max(np.abs(mult) * slack))
+    s_lo = val - lo
+    s_up = up - val
+    prim = -min(s_lo.min(), s_up.min(), 0.0)
+    slack = np.abs(np.where(mult > 0, s_lo, s_up))
+    slack[slack == np.inf] = 1.0
+    return float(prim), float((np.abs(mult) * slack).max())
 
 
 def check_answer(qp: QPData, ans: QPAnswer) -> QPAnswer:
     """Fill in the residuals of ``ans`` from the QP data; mark non-finite answers not found.
 
-    Missing multipliers are taken as zero (which then shows in the dual residual).
+    Missing multipliers are taken as zero (which then shows in the dual residual). Also sets
+    ``ans.extras['dual_scale']``: the largest term the dual residual balances.
     """
-    if not ans.found or ans.x is None or ans.x.shape != (qp.n,) or not np.all(np.isfinite(ans.x)):
-        ans.found = False
-        return ans
+    n, m = qp.n, qp.m
     x = ans.x
-    lam = ans.lam if ans.lam is not None and ans.lam.shape == (qp.m,) else np.zeros(qp.m)
-    z = ans.z if ans.z is not None and ans.z.shape == (qp.n,) else np.zeros(qp.n)
-    if not (np.all(np.isfinite(lam)) and np.all(np.isfinite(z))):
+    if not ans.found or x is None or x.shape != (n,) or not np.isfinite(x).all():
         ans.found = False
         return ans
+    lam = ans.lam if ans.lam is not None and ans.lam.shape == (m,) else np.zeros(m)
+    z = ans.z if ans.z is not None and ans.z.shape == (n,) else np.zeros(n)
     ans.lam, ans.z = lam, z
-    Cx = qp.C @ x
-    p1, c1 = _side_residuals(lam, Cx, qp.l, qp.u)
-    p2, c2 = _side_residuals(z, x, qp.lb, qp.ub)
-    ans.primal_residual = max(p1, p2)
-    ans.complementarity = max(c1, c2)
-    ans.dual_residual = float(np.max(np.abs(qp.P @ x + qp.q - qp.C.T @ lam - z), initial=0.0))
+    Px = qp.P @ x
+    r = Px + qp.q - z
+    scale = max(np.abs(qp.q).max(), np.abs(Px).max(), np.abs(z).max())
+    if m:
+        CTl = qp.C.T @ lam
+        r -= CTl
+        scale = max(scale, np.abs(CTl).max())
+        prim, comp = side_residuals(np.concatenate((lam, z)), np.concatenate((qp.C @ x, x)),
+                                    np.concatenate((qp.l, qp.lb)), np.concatenate((qp.u, qp.ub)))
+    else:
+        prim, comp = side_residuals(z, x, qp.lb, qp.ub)
+    dual = np.abs(r).max()
+    if not (np.isfinite(dual) and np.isfinite(comp)):
+        ans.found = False
+        return ans
+    ans.primal_residual, ans.complementarity, ans.dual_residual = prim, comp, float(dual)
+    ans.extras["dual_scale"] = float(scale)
     return ans

@@ -87,15 +87,11 @@ class QPSubproblemSolver:
         if not ans.found:
             return False
         tol = self.check_tol
-        x, lam, z = ans.x, ans.lam, ans.z
-        xs = 1.0 + float(np.max(np.abs(x)))
-        terms = 1.0 + max(float(np.max(np.abs(qp.q))), float(np.max(np.abs(qp.P @ x))),
-                          float(np.max(np.abs(z))),
-                          float(np.max(np.abs(qp.C.T @ lam))) if qp.m else 0.0)
-        mults = 1.0 + max(float(np.max(np.abs(lam), initial=0.0)), float(np.max(np.abs(z))))
+        xs = 1.0 + float(np.abs(ans.x).max())
+        mults = 1.0 + max(float(np.abs(ans.lam).max()) if qp.m else 0.0, float(np.abs(ans.z).max()))
         return (
             ans.primal_residual <= tol * xs
-            and ans.dual_residual <= tol * terms
+            and ans.dual_residual <= tol * (1.0 + ans.extras["dual_scale"])
             and ans.complementarity <= tol * mults * xs
         )
 
