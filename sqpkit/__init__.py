@@ -100,9 +100,13 @@ def minimize(
     (True, [1.4, 1.7])
     """
     hessian, obj_hess = as_hessian_spec(hess)
-    x0_arr = np.asarray(x0, dtype=float)
-    if x0_arr.ndim > 1:
-        raise ProblemDefinitionError(f"x0 must be 1-D; got shape {x0_arr.shape}.")
+    try:
+        x0_arr = np.asarray(x0, dtype=float)
+    except (TypeError, ValueError):
+        raise ProblemDefinitionError(f"x0 must be a 1-D array of floats; got {x0!r}.") from None
+    if x0_arr.ndim > 1 or x0_arr.size == 0:
+        raise ProblemDefinitionError(
+            f"x0 must be a non-empty 1-D array; got shape {x0_arr.shape}.")
     problem = Problem(fun, int(x0_arr.size), jac=jac, hess=obj_hess, bounds=bounds,
                       constraints=constraints, args=args)
     solver = SQP(qp_solver=qp_solver, hessian=hessian, **solve_options(options, tol))

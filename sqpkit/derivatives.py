@@ -145,10 +145,13 @@ class Evaluator:
         self.m = start
         self.cl = np.concatenate(los) if los else np.zeros(0)
         self.cu = np.concatenate(ups) if ups else np.zeros(0)
-        bad = np.flatnonzero(self.cl > self.cu)
+        bad = np.flatnonzero((self.cl > self.cu) | (self.cl == np.inf) | (self.cu == -np.inf)
+                             | np.isnan(self.cl) | np.isnan(self.cu))
         if bad.size:
+            i = int(bad[0])
             raise ProblemDefinitionError(
-                f"constraint bounds: lb > ub at stacked row {int(bad[0])}; fix the block's lb/ub."
+                f"constraint bounds: lb={self.cl[i]}, ub={self.cu[i]} at stacked row {i} "
+                "(lb > ub, NaN, or a bound at the wrong infinity); fix the block's lb/ub."
             )
         self.eq = self.cl == self.cu
         self._cx = x0.copy()
@@ -269,7 +272,9 @@ class Evaluator:
                 Jb = self._user(f"{b.name}.jac", b.jac, x, *b.args)
                 Jb = np.asarray(Jb.toarray() if sp.issparse(Jb) else Jb, dtype=float)
                 if Jb.shape != (s, self.n):
-                    if Jb.size == s * self.n:
+                    # only the unambiguous flat forms: one row (n,), or one variable (s,)
+                    if Jb.ndim == 1 and ((s == 1 and Jb.size == self.n) or
+                                         (self.n == 1 and Jb.size == s)):
                         Jb = Jb.reshape(s, self.n)
                     else:
                         raise ProblemDefinitionError(
@@ -298,7 +303,7 @@ class Evaluator:
                 v = -lam[sl]
                 if np.any(v):
                     H = H + self._as_matrix(
-                        self._user(f"{b.name}.hess", b.hess, x, v), f"{b.name}.hess"
+                        self._user(f"{b.name}.hess", b.hess, x, v, *b.args), f"{b.name}.hess"
                     )
         self.nhev += 1
         return 0.5 * (H + H.T)

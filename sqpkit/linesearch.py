@@ -69,7 +69,8 @@ def armijo_backtracking(
     nonfinite = 0
     arc: np.ndarray | None = None
     while alpha >= alpha_min and trials < max_trials:
-        xt = x + alpha * d if arc is None else clip(x + alpha * d + alpha * alpha * arc)
+        # clipped: x + (ub - x) can exceed ub by one rounding step
+        xt = clip(x + alpha * d if arc is None else x + alpha * d + alpha * alpha * arc)
         phi = merit(xt)
         trials += 1
         if phi <= phi0 + c1 * alpha * dphi:
@@ -82,7 +83,7 @@ def armijo_backtracking(
         if trials == 1 and soc is not None:
             p = soc()
             if p is not None:
-                xs = x + p
+                xs = clip(x + p)
                 phis = merit(xs)
                 trials += 1
                 if phis <= phi0 + c1 * dphi:

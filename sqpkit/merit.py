@@ -53,11 +53,13 @@ class L1Merit:
         v: float,
         lin_v: float,
         lam: np.ndarray,
+        cap: float | None = None,
     ) -> float:
         """Set ``mu`` so that ``d`` is a descent direction of the merit function.
 
         ``mu`` must exceed the largest multiplier (exactness of the l1 penalty, N&W Theorem 17.3)
-        and satisfy N&W eq. (18.36) with the predicted violation decrease ``v - lin_v``.
+        and satisfy N&W eq. (18.36) with the predicted violation decrease ``v - lin_v``; ``cap``
+        bounds the requirement (elastic steps, whose multipliers are bounded by their weight).
         """
         need = float(np.abs(lam).max()) if lam.size else 0.0
         dv = v - lin_v
@@ -70,6 +72,8 @@ class L1Merit:
         else:  # Powell's rule: relax towards what is needed now
             self.mu = max(PENALTY_MARGIN * need, 0.5 * (self.mu + PENALTY_MARGIN * need),
                           self.mu_min)
+        if cap is not None:
+            self.mu = min(self.mu, cap)
         return self.mu
 
     def directional_derivative(self, g: np.ndarray, d: np.ndarray, v: float, lin_v: float) -> float:

@@ -68,8 +68,14 @@ def _normalize_bounds(bounds: Any, n: int) -> tuple[np.ndarray, np.ndarray]:
     if bounds is None:
         return np.full(n, -np.inf), np.full(n, np.inf)
     if isinstance(bounds, Bounds):
-        lb = np.broadcast_to(np.asarray(bounds.lb, dtype=float), (n,)).copy()
-        ub = np.broadcast_to(np.asarray(bounds.ub, dtype=float), (n,)).copy()
+        try:
+            lb = np.broadcast_to(np.asarray(bounds.lb, dtype=float), (n,)).copy()
+            ub = np.broadcast_to(np.asarray(bounds.ub, dtype=float), (n,)).copy()
+        except ValueError:
+            raise ProblemDefinitionError(
+                f"bounds: Bounds.lb has shape {np.shape(bounds.lb)} and Bounds.ub "
+                f"{np.shape(bounds.ub)}; each must be a scalar or have length {n} (= len(x0))."
+            ) from None
     else:
         try:
             pairs = list(bounds)
@@ -92,8 +98,13 @@ def _normalize_bounds(bounds: Any, n: int) -> tuple[np.ndarray, np.ndarray]:
                 raise ProblemDefinitionError(
                     f"bounds[{i}]={pair!r} is not a (lo, hi) pair."
                 ) from None
-            lb[i] = -np.inf if lo is None else float(lo)
-            ub[i] = np.inf if hi is None else float(hi)
+            try:
+                lb[i] = -np.inf if lo is None else float(lo)
+                ub[i] = np.inf if hi is None else float(hi)
+            except (TypeError, ValueError):
+                raise ProblemDefinitionError(
+                    f"bounds[{i}]={pair!r}: each bound must be a number, +-inf or None."
+                ) from None
     if np.any(np.isnan(lb)) or np.any(np.isnan(ub)):
         raise ProblemDefinitionError("bounds contain NaN; use -inf/+inf (or None) for no bound.")
     bad = np.flatnonzero(lb > ub)

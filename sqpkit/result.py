@@ -91,7 +91,8 @@ class SQPResult(OptimizeResult):
     fun : float
         Objective at ``x``.
     jac : ndarray, shape (n,)
-        Objective gradient at ``x``.
+        Objective gradient at ``x`` (NaN for a fixed variable, ``lb == ub``, with
+        finite-difference gradients: sqpkit never evaluates outside the bounds).
     success : bool
         True only when the scaled KKT test passed.
     status : Status
@@ -105,7 +106,8 @@ class SQPResult(OptimizeResult):
     multipliers : list of ndarray
         One array per constraint block, in the order given (see the module docstring for the sign).
     bound_multipliers : ndarray, shape (n,)
-        Multipliers of the bounds (``>= 0`` at an active lower bound, ``<= 0`` at an upper one).
+        Multipliers of the bounds (``>= 0`` at an active lower bound, ``<= 0`` at an upper one;
+        NaN where ``jac`` is).
     constr : list of ndarray
         Constraint values per block at ``x``.
     maxcv : float

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import copy
 import inspect
+import numbers
 import time
 import warnings
 from collections import Counter
@@ -42,6 +43,8 @@ BUDGET_EXITS = (Status.MAX_ITER, Status.MAX_TIME, Status.CALLBACK_STOP)
 NEARLY_FEASIBLE = 1e-6
 #: QP multipliers above ELASTIC_TRIGGER * max(1, ||grad f||) switch the step to elastic mode.
 ELASTIC_TRIGGER = 1e6
+#: In elastic mode the merit penalty stays within this factor of the elastic weight.
+PENALTY_FACTOR_ELASTIC = 10.0
 #: Elastic weight: at least this, and at least the merit penalty, on entering elastic mode.
 ELASTIC_WEIGHT_MIN = 1e2
 #: Elastic weight is multiplied by this while the linearisation stays inconsistent ...
@@ -117,21 +120,23 @@ class SQPOptions:
     history: bool = False
 
     def __post_init__(self) -> None:
-        positive = ("tol", "constraint_tol", "xtol", "ftol", "stall_iter", "penalty", "min_alpha", "qp_check_tol")
+        positive = ("tol", "constraint_tol", "xtol", "ftol", "stall_iter", "penalty", "min_alpha",
+                    "qp_check_tol")
         for name in positive:
             v = getattr(self, name)
-            if not isinstance(v, (int, float)) or isinstance(v, bool) or not v > 0:
+            if not isinstance(v, numbers.Real) or isinstance(v, bool) or not v > 0:
                 raise InvalidOptionError(f"option {name}={v!r} must be a positive number.")
-        if not 0 < self.armijo < 0.5:
+        if not isinstance(self.armijo, numbers.Real) or not 0 < self.armijo < 0.5:
             raise InvalidOptionError(f"option armijo={self.armijo!r} must be in (0, 0.5).")
         if isinstance(self.max_iter, bool) or not isinstance(self.max_iter, (int, np.integer)) \
                 or self.max_iter < 0:
             raise InvalidOptionError(f"option max_iter={self.max_iter!r} must be an integer >= 0.")
         if self.max_time is not None and not (
-            isinstance(self.max_time, (int, float)) and self.max_time > 0
+            isinstance(self.max_time, numbers.Real) and self.max_time > 0
         ):
             raise InvalidOptionError(f"option max_time={self.max_time!r} must be > 0 or None.")
-        if self.finite_diff_rel_step is not None and not self.finite_diff_rel_step > 0:
+        if self.finite_diff_rel_step is not None and not (
+                isinstance(self.finite_diff_rel_step, numbers.Real) and self.finite_diff_rel_step > 0):
             raise InvalidOptionError("option finite_diff_rel_step must be > 0 or None.")
 
     @classmethod
@@ -242,11 +247,22 @@ class SQP:
 
 
 def _callback_style(cb: Callable[..., Any]) -> str:
+    """'result' for ``callback(intermediate_result)``, 'x' for ``callback(xk)`` (scipy's rule)."""
+    if not callable(cb):
+        raise ProblemDefinitionError(f"callback must be callable; got {type(cb).__name__}.")
     try:
         params = inspect.signature(cb).parameters
     except (TypeError, ValueError):
         return "x"
-    return "result" if "intermediate_result" in params else "x"
+    if "intermediate_result" in params:
+        return "result"
+    try:
+        inspect.signature(cb).bind(None)
+    except TypeError:
+        raise ProblemDefinitionError(
+            "callback must take one argument: callback(intermediate_result) or callback(xk)."
+        ) from None
+    return "x"
 
 
 class _Run:
@@ -257,6 +273,7 @@ class _Run:
         self.sqp = sqp
         self.problem = problem
         self.cb = cb
+        self.cb_style = _callback_style(cb) if cb is not None else ""
         self.t0 = time.perf_counter()
         x = problem.check_x0(x0)
         lb, ub = problem.lb, problem.ub
@@ -329,12 +346,11 @@ class _Run:
             })
         if self.cb is None:
             return False
+        arg = OptimizeResult(x=ls.x.copy(), fun=f, nit=nit, maxcv=maxcv,
+                             optimality=k["scaled_stationarity"]) if self.cb_style == "result" \
+            else ls.x.copy()
         try:
-            if _callback_style(self.cb) == "result":
-                self.cb(OptimizeResult(x=ls.x.copy(), fun=f, nit=nit, maxcv=maxcv,
-                                       optimality=k["scaled_stationarity"]))
-            else:
-                self.cb(ls.x.copy())
+            self.ev._user("callback", lambda _x: self.cb(arg), ls.x)
         except StopIteration:
             return True
         return False
@@ -392,6 +408,7 @@ class _Run:
         stepped = None  # (sub, ls) of the step just taken, reported once the new KKT is known
         just_reset = False
         short_steps = 0
+        inconsistent = False
         while True:
             k = kkt_now()
             record_best(k)
@@ -410,13 +427,23 @@ class _Run:
 
             # -- QP subproblem -----------------------------------------------------------------
             if self.hess is None:
-                B = convexify(ev.hess_lagrangian(x, lam))
+                H = ev.hess_lagrangian(x, lam)
+                if not np.isfinite(H).all():
+                    if nit == 0:
+                        raise ProblemDefinitionError(
+                            "hess (Hessian of the Lagrangian) is not finite at x0; check hess and "
+                            "the constraints' hess, or use hessian='bfgs'.")
+                    status = Status.NUMERICAL_ERROR
+                    break
+                B = convexify(H)
             else:
                 B = self.hess.qp_matrix()
             v = l1_violation(c, cl, cu)
-            rho = max(rho, merit.mu)
+            rho = min(max(rho, merit.mu), ELASTIC_WEIGHT_MAX)
             warm_qp = (d_prev, lam, z) if d_prev is not None else (np.zeros(n), lam, z)
-            sub = self.sqp._qp.solve(B, g, J, c, cl, cu, lb - x, ub - x, rho, warm_qp)
+            # after an inconsistent linearisation, do not ask every fallback for the plain QP
+            sub = self.sqp._qp.solve(B, g, J, c, cl, cu, lb - x, ub - x, rho, warm_qp,
+                                     fallback_plain=not inconsistent)
             nqp += 1
             qp_time += sub.time
             if not sub.ok:
@@ -438,12 +465,14 @@ class _Run:
             while sub.elastic and sub.lin_violation > 0.0 and v > 0.0 and \
                     v - sub.lin_violation < 0.1 * v and rho < ELASTIC_WEIGHT_MAX:
                 rho = min(rho * ELASTIC_WEIGHT_GROWTH, ELASTIC_WEIGHT_MAX)
-                sub2 = self.sqp._qp.solve(B, g, J, c, cl, cu, lb - x, ub - x, rho, warm_qp)
+                sub2 = self.sqp._qp.solve(B, g, J, c, cl, cu, lb - x, ub - x, rho, warm_qp,
+                                          elastic=True)
                 nqp += 1
                 qp_time += sub2.time
                 if not sub2.ok:
                     break
                 sub = sub2
+            inconsistent = sub.elastic and sub.lin_violation > 0.0
             last_backend = sub.backend
             served[sub.backend] += 1
             d = np.clip(sub.d, lb - x, ub - x)
@@ -453,9 +482,10 @@ class _Run:
                 if k["feasibility_scaled"] > opt.constraint_tol:
                     status = Status.INFEASIBLE
                     break
-            if sub.elastic:
-                merit.mu = max(merit.mu, min(rho, ELASTIC_WEIGHT_MAX))
-            merit.update(g, d, B, v, lin_v, sub.lam)
+            if sub.elastic:  # the elastic multipliers are bounded by rho: so is the penalty
+                merit.mu = min(max(merit.mu, rho), PENALTY_FACTOR_ELASTIC * rho)
+            merit.update(g, d, B, v, lin_v, sub.lam, cap=PENALTY_FACTOR_ELASTIC * rho
+                         if sub.elastic else None)
             dphi = merit.directional_derivative(g, d, v, lin_v)
             step_norm = float(np.abs(d).max())
 
@@ -547,14 +577,20 @@ class _Run:
             status = Status.SMALL_STEP
         total = time.perf_counter() - self.t0
         mults = [lam[sl].copy() for sl in ev.slices]
+        jac, zb = g.copy(), z.copy()
+        fixed = problem.lb == problem.ub
+        if isinstance(problem.jac, str) and fixed.any():
+            # finite differences never leave the box, so a fixed variable's derivative is unknown
+            jac[fixed] = np.nan
+            zb[fixed] = np.nan
         constr = [c[sl].copy() for sl in ev.slices]
         msg = status.message
         if status is Status.QP_FAILED:
             msg += " Attempts: " + "; ".join(getattr(self, "qp_attempts", []))
         res = SQPResult(
-            x=x.copy(), fun=float(f), jac=g.copy(), success=status.success, status=status,
+            x=x.copy(), fun=float(f), jac=jac, success=status.success, status=status,
             message=msg, nit=nit, nfev=ev.nfev, njev=ev.njev, nhev=ev.nhev, ncev=ev.ncev,
-            ncjev=ev.ncjev, multipliers=mults, bound_multipliers=z.copy(), constr=constr,
+            ncjev=ev.ncjev, multipliers=mults, bound_multipliers=zb, constr=constr,
             maxcv=k["feasibility"], kkt=k, nqp=nqp, qp_solvers=served, qp_solver=last_backend,
             time={"eval": ev.time, "qp": qp_time, "total": total}, history=history,
             penalty=merit.mu,

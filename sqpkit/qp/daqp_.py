@@ -9,7 +9,6 @@ active sets, which the SQP's multiplier estimates and warm starts benefit from. 
 from __future__ import annotations
 
 import time
-from ctypes import c_int
 from typing import Any
 
 import daqp
@@ -38,7 +37,7 @@ class DaqpBackend(QPBackend):
         n, m = qp.n, qp.m
         bu = np.minimum(np.concatenate([qp.ub, qp.u]), DAQP_INF)
         bl = np.maximum(np.concatenate([qp.lb, qp.l]), -DAQP_INF)
-        sense = np.zeros(n + m, dtype=c_int)
+        sense = np.zeros(n + m, dtype=np.intc)  # C int; np.intc is far cheaper than ctypes' c_int
         sense[n:][qp.l == qp.u] = SENSE_EQUALITY
         kwargs = dict(self.options)
         if lam0 is not None and z0 is not None and lam0.shape == (m,) and z0.shape == (n,):

@@ -28,6 +28,9 @@ __all__ = ["QPSubproblemSolver", "SubproblemResult"]
 #: Quadratic regularisation of the elastic variables, relative to max(1, max diag B), so that
 #: backends that need a positive definite P accept the elastic QP.
 ELASTIC_REG = 1e-10
+#: ... and at least this fraction of the elastic weight rho, which keeps rho / reg <= 1e12 so
+#: that active-set backends stay accurate at large weights.
+ELASTIC_REG_RHO = 1e-12
 
 
 @dataclass
@@ -108,16 +111,18 @@ class QPSubproblemSolver:
         rho: float,
         warm: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
         elastic: bool = False,
+        fallback_plain: bool = True,
     ) -> SubproblemResult:
         """Solve the SQP subproblem; returns the first answer that passes the check.
 
-        With ``elastic=True`` only the elastic QP is solved.
+        With ``elastic=True`` only the elastic QP is solved; with ``fallback_plain=False`` only
+        the primary backend tries the plain QP before the elastic one.
         """
         qp = QPData(P=B, q=g, C=J, l=cl - c, u=cu - c, lb=dl, ub=du)
         res = SubproblemResult(ok=False)
         backends = [self.primary, *self.fallbacks]
         if not elastic:  # a backend failing on a consistent QP: the others may not
-            for backend in backends:
+            for backend in backends if fallback_plain else backends[:1]:
                 out = self._try(backend, qp, warm, res)
                 if out is not None:
                     return out
@@ -153,7 +158,8 @@ class QPSubproblemSolver:
         ])
         l_el = np.concatenate([qp.l[il], np.full(iu.size, -np.inf)])
         u_el = np.concatenate([np.full(il.size, np.inf), qp.u[iu]])
-        reg = ELASTIC_REG * max(1.0, float(np.max(np.diag(qp.P), initial=0.0)))
+        reg = max(ELASTIC_REG * max(1.0, float(np.max(np.diag(qp.P), initial=0.0))),
+                  ELASTIC_REG_RHO * rho)
         P = np.zeros((n + m, n + m))
         P[:n, :n] = qp.P
         P[n:, n:] = reg * np.eye(m)

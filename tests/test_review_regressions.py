@@ -1,0 +1,102 @@
+"""Regression tests for defects found in review (one test each, behaviour asserted)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.optimize import Bounds, LinearConstraint, rosen, rosen_der, rosen_hess
+
+import sqpkit
+from sqpkit import Status
+
+F2 = lambda x: (x[0] - 1) ** 2 + (x[1] - 1) ** 2  # noqa: E731
+G2 = lambda x: 2 * (x - 1)  # noqa: E731
+
+
+def test_infeasible_problem_is_detected_quickly_with_bounded_penalty():
+    cons = [{"type": "ineq", "fun": lambda x: 1 - x[0] ** 2 - x[1] ** 2},
+            {"type": "ineq", "fun": lambda x: x[0] + x[1] - 3}]
+    res = sqpkit.minimize(F2, [0.5, 0.1], jac=G2, constraints=cons)
+    assert res.status is Status.INFEASIBLE
+    assert res.penalty <= 1e11 and res.nit <= 30 and res.time["qp"] < 0.5
+
+
+def test_inconsistent_linear_constraints_end_infeasible_not_qp_failed():
+    cons = [{"type": "ineq", "fun": lambda x: x[0] + x[1] - 2},
+            {"type": "ineq", "fun": lambda x: 1 - x[0] - x[1]}]
+    res = sqpkit.minimize(F2, [0.5, 0.1], jac=G2, constraints=cons,
+                          options={"qp_fallback": None})
+    assert res.status is Status.INFEASIBLE
+
+
+def test_trial_points_never_leave_the_box_by_rounding():
+    ub = 1.906995778961303
+
+    def f(x):
+        if x[0] > ub:
+            raise ValueError("outside")
+        return -10 * x[0]
+
+    res = sqpkit.minimize(f, [0.303194829291645], jac=lambda x: np.array([-10.0]),
+                          bounds=[(0, ub)])
+    assert res.success and res.x[0] == ub
+
+
+def test_transposed_jacobian_is_rejected_not_reshaped():
+    fq = lambda x: (x[0] - 1) ** 2 + (x[1] - 2) ** 2 + (x[2] - 3) ** 2  # noqa: E731
+    con = {"type": "ineq", "fun": lambda x: np.array([1 - x[0] - x[1], 2 - x[2]]),
+           "jac": lambda x: np.array([[-1, -1, 0], [0, 0, -1.0]]).T}
+    with pytest.raises(sqpkit.ProblemDefinitionError, match=r"expected \(2, 3\)"):
+        sqpkit.minimize(fq, [0, 0, 0], constraints=con)
+
+
+def test_fixed_variable_with_finite_differences_reports_nan_derivative():
+    f = lambda x: (x[0] - 1) ** 2 + (x[1] - 2) ** 2 + x[0] * x[1]  # noqa: E731
+    res = sqpkit.minimize(f, [0.3, 0], bounds=[(0.3, 0.3), (None, None)],
+                          constraints={"type": "ineq", "fun": lambda x: 1.5 - x[0] - x[1]})
+    assert res.success
+    assert np.isnan(res.jac[0]) and np.isnan(res.bound_multipliers[0])
+    assert res.jac[1] == pytest.approx(-1.3, abs=1e-6)
+
+
+def test_nonfinite_exact_hessian_at_x0_is_an_error():
+    with pytest.raises(sqpkit.ProblemDefinitionError, match="hess"):
+        sqpkit.minimize(rosen, [-1.2, 1], jac=rosen_der, hess=lambda x: np.full((2, 2), np.nan))
+
+
+@pytest.mark.parametrize("cb", [lambda: None, lambda x, state: None])
+def test_callback_with_wrong_signature_is_rejected(cb):
+    with pytest.raises(sqpkit.ProblemDefinitionError, match="callback"):
+        sqpkit.minimize(rosen, [-1.2, 1], jac=rosen_der, callback=cb)
+
+
+def test_callback_that_raises_is_wrapped():
+    with pytest.raises(sqpkit.UserFunctionError, match="callback raised ZeroDivisionError"):
+        sqpkit.minimize(rosen, [-1.2, 1], jac=rosen_der, callback=lambda x: 1 / 0)
+
+
+def test_dict_constraint_hess_receives_args():
+    con = {"type": "ineq", "fun": lambda x, a: a - x @ x, "jac": lambda x, a: -2 * x,
+           "hess": lambda x, v, a: -2 * v[0] * np.eye(2), "args": (1.0,)}
+    res = sqpkit.minimize(rosen, [0.0, 0.0], jac=rosen_der, hess=rosen_hess, constraints=con)
+    assert res.success and res.x @ res.x == pytest.approx(1.0, abs=1e-7)
+
+
+def test_numpy_scalar_options_are_accepted():
+    res = sqpkit.minimize(rosen, [-1.2, 1], jac=rosen_der,
+                          options={"tol": np.float32(1e-6), "max_time": np.float64(5.0)})
+    assert res.success
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(bounds=Bounds([0, 0, 0], [1, 1, 1])), "Bounds.lb"),
+    (dict(bounds=[("a", 1), (0, 1)]), r"bounds\[0\]"),
+    (dict(x0=["a", "b"]), "x0"),
+    (dict(x0=[]), "x0"),
+    (dict(constraints=LinearConstraint([[1, 1]], np.inf, np.inf)), "wrong infinity"),
+])
+def test_more_bad_inputs_name_the_argument(kwargs, match):
+    args = dict(fun=F2, x0=[0.5, 0.5])
+    args.update(kwargs)
+    with pytest.raises(sqpkit.ProblemDefinitionError, match=match):
+        sqpkit.minimize(**args)
