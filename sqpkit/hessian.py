@@ -22,6 +22,8 @@ __all__ = ["HessianApproximation", "BFGS", "SR1", "convexify"]
 POWELL_DAMPING = 0.2
 #: SR1 skipping rule: skip unless |s^T (y - B s)| >= r ||s|| ||y - B s|| (N&W eq. 6.26).
 SR1_SKIP = 1e-8
+#: Curvatures s^T B s, s^T y at or below this are treated as zero (the update would overflow).
+TINY = 1e-280
 #: Smallest eigenvalue allowed in the QP's Hessian, relative to its largest one (and absolute).
 CONVEXIFY_REL = 1e-8
 CONVEXIFY_ABS = 1e-10
@@ -102,8 +104,8 @@ class HessianApproximation(abc.ABC):
         self._first = False
         B_old = self.B
         what = self._update(s, y)
-        if what != "skipped" and not np.all(np.isfinite(self.B)):  # overflow on a tiny step
-            self.B = B_old
+        if what != "skipped" and not np.isfinite(self.B).all():
+            self.B = B_old  # overflow on a tiny step
             what = "skipped"
         if what == "skipped":
             self.n_skipped += 1
@@ -140,18 +142,20 @@ class BFGS(HessianApproximation):
         B = self.B
         Bs = B @ s
         sBs = float(s @ Bs)
-        if not np.isfinite(sBs) or sBs <= 0.0 or not np.all(np.isfinite(y)):
-            return "skipped"
         sy = float(s @ y)
+        if not (np.isfinite(sBs) and np.isfinite(sy)) or sBs <= TINY:  # y = NaN gives sy = NaN
+            return "skipped"
         what = "updated"
         if sy < self.damping * sBs:
             theta = (1.0 - self.damping) * sBs / (sBs - sy)
             y = theta * y + (1.0 - theta) * Bs
             sy = float(s @ y)
             what = "damped"
-        if sy <= 0.0:
+        if sy <= TINY:
             return "skipped"
-        self.B = B - np.outer(Bs, Bs) / sBs + np.outer(y, y) / sy
+        Bs_n = Bs / np.sqrt(sBs)
+        y_n = y / np.sqrt(sy)
+        self.B = B - np.multiply.outer(Bs_n, Bs_n) + np.multiply.outer(y_n, y_n)
         return what
 
 
