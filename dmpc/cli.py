@@ -53,6 +53,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--collision", metavar="MODE", help="constraint | penalty | off")
     r.add_argument("--max-iter", type=int, metavar="N", help="SQP iteration limit per solve")
     r.add_argument("--tol", type=float, help="SQP KKT tolerance")
+    r.add_argument("--max-time", type=float, metavar="S", help="time budget per local solve [s]")
+    r.add_argument("--real-time", action="store_true",
+                   help="apply budget-limited solves (with --max-iter / --max-time), as in the "
+                        "real-time iteration")
     r.add_argument("--no-noise", action="store_true", help="switch the Gaussian noise off")
     r.add_argument("--seed", type=int, help="seed of the run's SeedSequence")
     r.add_argument("--out", type=Path, default=Path("results"), metavar="DIR",
@@ -91,9 +95,12 @@ def configs_from_args(args: argparse.Namespace) -> list[ScenarioConfig]:
         changes["seed"] = args.seed
     if getattr(args, "no_noise", False):
         changes["noise.enabled"] = False
+    if getattr(args, "real_time", False):
+        changes["solver.real_time"] = True
     for opt, key in (("qp_solver", "solver.qp_solver"), ("hessian", "solver.hessian"),
                      ("gradient", "solver.gradient"), ("max_iter", "solver.max_iter"),
-                     ("tol", "solver.tol"), ("exchange", "controller.exchange"),
+                     ("tol", "solver.tol"), ("max_time", "solver.max_time"),
+                     ("exchange", "controller.exchange"),
                      ("collision", "controller.collision")):
         v = getattr(args, opt, None)
         if v is not None:

@@ -478,6 +478,11 @@ class SolverConfig(_Section):
         Initial BFGS/SR1 matrix when no previous result exists (first step, after a failure):
         ``'gauss-newton'`` (default, the Gauss-Newton Hessian at the initial guess) or
         ``'identity'`` (sqpkit's scaled identity).
+    real_time : bool
+        Real-time mode (in the spirit of the real-time iteration): a solve that ends on its
+        iteration or time budget (``max_iter``, ``max_time``) at a feasible point is applied, not
+        treated as a failure; with ``max_iter = 1`` each step takes one SQP iteration from the
+        shifted plan. Default False: only converged solves are applied.
     """
 
     qp_solver: Optional[str] = None
@@ -487,6 +492,7 @@ class SolverConfig(_Section):
     max_iter: int = 100
     max_time: Optional[float] = None
     quasi_newton_init: str = "gauss-newton"
+    real_time: bool = False
     _section = "solver"
 
     def __post_init__(self) -> None:
@@ -499,6 +505,8 @@ class SolverConfig(_Section):
         max_time = _number("solver.max_time", self.max_time, positive=True, allow_none=True)
         object.__setattr__(self, "max_time", max_time)
         _choice("solver.quasi_newton_init", self.quasi_newton_init, ("gauss-newton", "identity"))
+        if not isinstance(self.real_time, bool):
+            raise ConfigError(f"solver.real_time must be true or false; got {self.real_time!r}.")
 
 
 _SECTIONS: dict[str, type] = {

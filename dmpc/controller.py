@@ -274,8 +274,11 @@ class RobotController:
             res = self.solver.solve(lp, warm_start=self.prev_result)
             t2 = time.perf_counter()
             xs = np.asarray(res.x, dtype=float)
-            ok = bool(res.success) and xs.shape == (lp.n,) and bool(np.all(np.isfinite(xs)))
             status = _status_name(res.status)
+            usable = bool(res.success) or (
+                self.cfg.solver.real_time and status in REAL_TIME_STATUSES
+                and float(getattr(res, "maxcv", np.inf)) <= REAL_TIME_MAXCV)
+            ok = usable and xs.shape == (lp.n,) and bool(np.all(np.isfinite(xs)))
             message = str(getattr(res, "message", ""))
             nit = int(getattr(res, "nit", 0))
             nfev = int(getattr(res, "nfev", 0))
@@ -304,5 +307,10 @@ class RobotController:
             build_time=t1 - t0, solve_time=t2 - t1, qp_solvers=qp,
         )
 
+
+#: Budget exits that real-time mode applies (sqpkit returns the best point found) ...
+REAL_TIME_STATUSES = ("MAX_ITER", "MAX_TIME")
+#: ... when the point's constraint violation is at most this (collision rows, in [m^2]).
+REAL_TIME_MAXCV = 1e-6
 
 SolverFactory = Callable[[int, ScenarioConfig], LocalSolver]

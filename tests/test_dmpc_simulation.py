@@ -216,3 +216,19 @@ def test_result_arrays(circle_quiet):
     assert set(np.unique(r.status)) == {"SUCCESS"}
     # heading stays continuous over the lap (about 2 pi at the end)
     assert r.states[-1, 0, 2] == pytest.approx(2 * np.pi * 63 / (20 * np.pi), abs=0.02)
+
+
+def test_real_time_mode_applies_one_iteration_per_step_and_still_converges():
+    """One SQP iteration per step (real-time iteration): no fallbacks, error still goes down."""
+    import dmpc
+
+    cfg = dmpc.load_scenario("circle", duration=8.0, **{"noise.enabled": False,
+                                                         "solver.max_iter": 1,
+                                                         "solver.real_time": True})
+    res = dmpc.run(cfg)
+    assert res.metrics["failures"] == 0
+    assert res.metrics["sqp_iterations"]["max"] == 1
+    err = res.formation_error  # (T, M) [m]
+    assert err[-1, 1:].max() < 0.2 * err[0, 1:].max()
+    strict = dmpc.run(cfg.replace(**{"solver.real_time": False}))
+    assert strict.metrics["failures"] > 0  # without real-time mode, budget exits are fallbacks

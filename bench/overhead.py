@@ -1,0 +1,87 @@
+"""sqpkit's own overhead per SQP iteration, outside user functions and the QP backend (issue:
+real-time speed, item 3), on recorded DMPC local problems (n = 3 Np) and a synthetic problem.
+
+    python bench/overhead.py [--repeats 200] [--out bench/results/overhead.md]
+
+overhead per iteration = (total - user functions - QP backend call) / iterations, each from
+``SQPResult.time``; medians over repeated solves of the same problem from the same start.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import time
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+
+import dmpc  # noqa: E402
+import sqpkit  # noqa: E402
+
+
+def measure(problem, x0, warm, solver, repeats):
+    per_it, tot, ev, qp, nit = [], [], [], [], []
+    for _ in range(repeats):
+        r = solver.solve(problem, x0, warm_start=warm)
+        t = r.time
+        per_it.append((t["total"] - t["eval"] - t["qp"]) / max(r.nit, 1))
+        tot.append(t["total"]); ev.append(t["eval"]); qp.append(t["qp"]); nit.append(r.nit)
+    med = statistics.median
+    return med(per_it), med(tot), med(ev), med(qp), med(nit)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=200)
+    ap.add_argument("--out", default="bench/results/overhead.md")
+    args = ap.parse_args()
+    rows = []
+    for horizon in (5, 10, 20):
+        cfg = dmpc.load_scenario("circle", duration=3.0, horizon=horizon,
+                                 **{"noise.enabled": False})
+        sim = dmpc.Simulation(cfg)
+        sim.run()
+        lp = sim.controllers[3].last_problem  # a follower in steady state
+        for hessian in ("bfgs", "exact"):
+            solver = sqpkit.SQP(hessian=hessian)
+            if hessian == "exact":
+                cfg_gn = cfg.replace(**{"solver.hessian": "gauss-newton"})
+                sim_gn = dmpc.Simulation(cfg_gn)
+                sim_gn.run()
+                lp = sim_gn.controllers[3].last_problem
+            cold = solver.solve(lp.problem, lp.x0)
+            x0 = cold.x + 1e-3  # a perturbed start, warm-started: several iterations
+            rows.append((f"DMPC follower, Np = {horizon} (n = {lp.n}), "
+                         f"{'Gauss-Newton' if hessian == 'exact' else 'BFGS'}",
+                         *measure(lp.problem, x0, cold, solver, args.repeats)))
+            print(rows[-1], flush=True)
+    n = 30
+    rng = np.random.default_rng(0)
+    A = rng.standard_normal((n, n))
+    H = A @ A.T + np.eye(n)
+    b = rng.standard_normal(n)
+    prob = sqpkit.Problem(lambda x: 0.5 * x @ H @ x + b @ x + 0.1 * np.sum(x ** 4), n,
+                          jac=lambda x: H @ x + b + 0.4 * x ** 3, bounds=[(-0.3, 0.3)] * n)
+    rows.append(("synthetic quartic, n = 30, 30 bounds, BFGS",
+                 *measure(prob, np.zeros(n), None, sqpkit.SQP(), args.repeats)))
+    print(rows[-1], flush=True)
+    lines = [f"# sqpkit overhead per SQP iteration (median of {args.repeats} solves; "
+             f"sqpkit {sqpkit.__version__}, numpy {np.__version__}, "
+             f"{time.strftime('%Y-%m-%d')})", "",
+             "| problem | overhead per iteration [us] | solve [ms] | user functions [ms] | "
+             "QP backend [ms] | iterations |", "|---|---|---|---|---|---|"]
+    for label, o, t, e, q, it in rows:
+        lines.append(f"| {label} | {1e6 * o:.0f} | {1e3 * t:.3f} | {1e3 * e:.3f} | "
+                     f"{1e3 * q:.3f} | {it:.0f} |")
+    text = "\n".join(lines) + "\n"
+    with open(args.out, "w") as fh:
+        fh.write(text)
+    print(text)
+
+
+if __name__ == "__main__":
+    main()
