@@ -37,10 +37,12 @@ def convexify(H: np.ndarray, rel: float = CONVEXIFY_REL, abs_: float = CONVEXIFY
     beyond ``delta`` it is returned unchanged (a Cholesky test avoids the eigendecomposition).
     """
     H = 0.5 * (H + H.T)
-    scale = float(np.max(np.abs(np.diag(H)))) if H.size else 0.0
-    delta = max(abs_, rel * scale)
+    diag = np.abs(np.diagonal(H))
+    delta = max(abs_, rel * float(diag.max())) if H.size else abs_
+    shifted = H.copy()
+    shifted.flat[:: H.shape[0] + 1] -= delta
     try:
-        np.linalg.cholesky(H - delta * np.eye(H.shape[0]))
+        np.linalg.cholesky(shifted)
         return H
     except np.linalg.LinAlgError:
         pass
