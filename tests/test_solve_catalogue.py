@@ -34,6 +34,12 @@ KNOWN: dict[tuple, str] = {
                                        "are huge and drive the penalty up; SQP stalls",
     ("hs002", None, None, "qpalm"): "inexact QP steps: stationarity stalls at 5e-5",
     ("hs065", None, None, "piqp"): "inexact QP steps: stationarity stalls at 1.4e-6 (tol 1e-6)",
+    ("hs030", None, "exact", "piqp"): "degenerate (constraint parallel to an active bound): "
+                                      "interior-point steps stall 1.5e-6 above f*",
+    ("hs026", "2-point", "exact", "proxqp"): "singular minimiser, forward differences and "
+                                             "inexact QP steps: the line search fails",
+    ("hs038", "2-point", "bfgs", "osqp"): "forward differences and inexact ADMM steps: the line "
+                                          "search fails near the optimum",
     ("hs003", None, None, "highs"): "objective flat to 1e-5: KKT at tol 1e-6 holds 1.1e-8 above "
                                     "f* = 0, outside the test's 1e-8 absolute band",
 }
@@ -94,24 +100,14 @@ def _check(p, res, jac):
 
 
 @pytest.mark.parametrize("jac, hess", MODES, ids=[f"{j}-{h}" for j, h in MODES])
-@pytest.mark.parametrize("name", FEASIBLE)
-def test_modes_default_backend(name, jac, hess):
-    p = PROBLEMS[name]
-    why = _known(name, jac, hess, sqpkit.DEFAULT_BACKEND)
-    if why:
-        pytest.xfail(why)
-    _check(p, _solve(p, jac, hess, None), jac)
-
-
 @pytest.mark.parametrize("backend", BACKENDS)
 @pytest.mark.parametrize("name", FEASIBLE)
-def test_every_backend(name, backend):
+def test_every_backend(name, backend, jac, hess):
     p = PROBLEMS[name]
-    why = _known(name, "analytic", "bfgs", backend)
+    why = _known(name, jac, hess, backend)
     if why:
         pytest.xfail(why)
-    res = _solve(p, "analytic", "bfgs", backend)
-    _check(p, res, "analytic")
+    _check(p, _solve(p, jac, hess, backend), jac)
 
 
 @pytest.mark.parametrize("name", INFEASIBLE)
