@@ -232,3 +232,15 @@ def test_real_time_mode_applies_one_iteration_per_step_and_still_converges():
     assert err[-1, 1:].max() < 0.2 * err[0, 1:].max()
     strict = dmpc.run(cfg.replace(**{"solver.real_time": False}))
     assert strict.metrics["failures"] > 0  # without real-time mode, budget exits are fallbacks
+
+
+@pytest.mark.parametrize("backend", __import__("sqpkit").available_backends())
+def test_closed_loop_on_every_qp_backend(backend):
+    """The DMPC runs on every installed QP backend: the formation error goes down, and the
+    fallback (inexact backends may end a solve SMALL_STEP) stays rare."""
+    cfg = dmpc.load_scenario("circle", duration=2.0, **{"noise.enabled": False,
+                                                         "solver.qp_solver": backend})
+    res = dmpc.run(cfg)
+    assert res.metrics["failures"] <= 0.02 * res.metrics["steps"] * len(res.metrics["formation_rms"])
+    err = res.formation_error
+    assert err[-1, 1:].max() < 0.5 * err[0, 1:].max()
