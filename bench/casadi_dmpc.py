@@ -14,13 +14,15 @@ dmpc's documented definitions (``dmpc/cost.py``, ``dmpc/problem.py``, ``dmpc/mod
 * collision avoidance: rows ``||p(k) - p_hat_j(k)||^2 - d_safe^2 >= 0``, or the penalty
   ``w max(0, d_safe - ||p(k) - p_hat_j(k)||)^2``.
 
-The structure is fixed once per robot (horizon, number of neighbours, the robots it keeps away
-from) and everything that changes between MPC steps is a *parameter*: the current state, the
-targets of every term, and the predicted position of every (other robot, step) pair with an
+The structure is fixed once (horizon, number of neighbours, number of collision-row *slots* per
+horizon step) and everything that changes between MPC steps is a *parameter*: the current state,
+the targets of every term, and for every slot the predicted position of another robot with an
 on/off flag. dmpc keeps only the collision rows inside its activation radius (an exact
-selection); here every pair is a row and the rows dmpc left out are switched off (``lbg = -inf``,
-penalty flag 0), so that the NLP solved is the same problem. The solver is built once and called
-at every step with new parameters (and warm-started from the previous step).
+selection); here the rows dmpc kept fill the slots of their step and the other slots are
+switched off (``lbg = -inf``, penalty flag 0), so that the NLP solved is the same problem. With
+one slot per other robot every selection fits; fewer slots (the most rows any step of a
+recording needs) keep the QP small for large formations. The solver is built once and called at
+every step with new parameters (and warm-started from the previous step).
 
 ``sqpmethod``'s Gauss-Newton Hessian is given as ``hess_lag``: ``2 lam_f J_r^T J_r`` of the
 residuals ``r = [L_tk e_tk; L_R u_k]`` (``W = L^T L``), with no constraint curvature - the same
@@ -35,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["LocalNLPTemplate", "template_for", "FAR"]
+__all__ = ["LocalNLPTemplate", "template_for", "slots_needed", "FAR"]
 
 #: Offset in [m] of the placeholder position of a switched-off collision row (never active).
 FAR = 1.0e3
@@ -53,7 +55,7 @@ class _Key:
     Ts: float
     weights: tuple
     n_neighbours: int
-    others: tuple
+    slots: int
     d_safe: float
     collision: str
     penalty_weight: float
@@ -72,8 +74,9 @@ class LocalNLPTemplate:
         ``Q``, ``Qc``, ``R``, ``Qf``.
     n_neighbours : int
         Number of consensus terms (graph neighbours of the robot).
-    others : tuple of int
-        0-based indices of the robots it keeps away from (the candidate collision partners).
+    slots : int
+        Collision rows per horizon step (at most the number of robots it keeps away from);
+        robots with the same numbers of neighbours and slots share one template and solver.
     d_safe : float
         Safety distance in [m].
     collision : {'constraint', 'penalty', 'off'}
@@ -82,7 +85,7 @@ class LocalNLPTemplate:
     """
 
     def __init__(self, horizon: int, Ts: float, weights: dict, n_neighbours: int,
-                 others: tuple = (), d_safe: float = 0.5, collision: str = "constraint",
+                 slots: int = 0, d_safe: float = 0.5, collision: str = "constraint",
                  penalty_weight: float = 1000.0):
         import casadi as ca
 
@@ -93,8 +96,8 @@ class LocalNLPTemplate:
         self.n = 3 * Np
         self.nj = int(n_neighbours)
         self.T = 1 + self.nj
-        self.others = tuple(int(j) for j in others) if collision != "off" else ()
-        self.n_rows = len(self.others) * Np
+        self.slots = int(slots) if collision != "off" else 0
+        self.n_rows = self.slots * Np
         self.d_safe = float(d_safe)
         self.collision = collision
         self.penalty_weight = float(penalty_weight)
@@ -137,9 +140,9 @@ class LocalNLPTemplate:
         for k in range(Np):
             res.append(ca.mtimes(ca.DM(L["R"]), x[3 * k:3 * k + 3]))
         rows = []
-        for r_i, _ in enumerate(self.others):
-            for k in range(1, K):
-                idx = r_i * Np + (k - 1)
+        for k in range(1, K):
+            for slot in range(self.slots):
+                idx = (k - 1) * self.slots + slot
                 d = X[k][:2] - pos[2 * idx:2 * idx + 2]
                 rows.append((idx, d))
         if self.collision == "penalty" and rows:
@@ -192,7 +195,8 @@ class LocalNLPTemplate:
         Returns
         -------
         dict
-            ``p``, ``lbg``, ``ubg``, ``lbx``, ``ubx``, ``x0`` (NumPy arrays).
+            ``p``, ``lbg``, ``ubg``, ``lbx``, ``ubx``, ``x0`` (NumPy arrays) and ``rows``: the
+            row index of each of dmpc's collision rows, in dmpc's order.
         """
         K, Np = self.K, self.Np
         if lp.horizon != Np:
@@ -205,13 +209,18 @@ class LocalNLPTemplate:
             targets[1:] = lp.neighbour_predictions + lp.consensus_offsets
         pos = np.tile(np.asarray(lp.x_init[:2], dtype=float) + FAR, (self.n_rows, 1))
         flag = np.zeros(self.n_rows)
-        slot = {j: r for r, j in enumerate(self.others)}
-        for j, k, q in zip(lp.collision_robots, lp.collision_steps, lp.collision_positions):
-            if int(j) not in slot:
-                raise ValueError(f"collision row for robot {int(j)} not among {self.others}")
-            idx = slot[int(j)] * Np + int(k) - 1
+        used = np.zeros(Np, dtype=int)
+        rows = []
+        for k, q in zip(lp.collision_steps, lp.collision_positions):
+            k = int(k)
+            if used[k - 1] >= self.slots:
+                raise ValueError(f"step {k} has more collision rows than the {self.slots} "
+                                 "slots of the template")
+            idx = (k - 1) * self.slots + used[k - 1]
+            used[k - 1] += 1
             pos[idx] = q
             flag[idx] = 1.0
+            rows.append(idx)
         p = np.concatenate([np.asarray(lp.x_init, dtype=float), targets.ravel(), pos.ravel(),
                             flag])
         if self.collision == "constraint":
@@ -219,21 +228,28 @@ class LocalNLPTemplate:
         else:
             lbg = np.zeros(0)
         return {"p": p, "lbg": lbg, "ubg": np.full(lbg.shape, np.inf), "lbx": np.asarray(lp.lb),
-                "ubx": np.asarray(lp.ub), "x0": np.asarray(lp.x0, dtype=float)}
+                "ubx": np.asarray(lp.ub), "x0": np.asarray(lp.x0, dtype=float),
+                "rows": np.array(rows, dtype=int)}
 
 
 _TEMPLATES: dict[_Key, LocalNLPTemplate] = {}
 
 
-def template_for(lp: Any, others: tuple, collision: str, penalty_weight: float = 1000.0
+def slots_needed(collision_steps: Any) -> int:
+    """The most collision rows any single horizon step has."""
+    steps = np.asarray(collision_steps, dtype=int)
+    return int(np.bincount(steps).max()) if steps.size else 0
+
+
+def template_for(lp: Any, slots: int, collision: str, penalty_weight: float = 1000.0
                  ) -> LocalNLPTemplate:
     """The (cached) template matching a ``dmpc.LocalProblem``'s structure.
 
     Parameters
     ----------
     lp : dmpc.LocalProblem
-    others : tuple of int
-        The robots ``lp.robot`` keeps away from (all other robots when it avoids collisions).
+    slots : int
+        Collision rows per horizon step (see :class:`LocalNLPTemplate`).
     collision : str
         The scenario's collision mode.
     penalty_weight : float
@@ -241,11 +257,11 @@ def template_for(lp: Any, others: tuple, collision: str, penalty_weight: float =
     """
     w = tuple(tuple(np.asarray(lp.weights[k], dtype=float).ravel().tolist())
               for k in ("Q", "Qc", "R", "Qf"))
-    key = _Key(int(lp.horizon), float(lp.Ts), w, len(lp.neighbours), tuple(others),
+    key = _Key(int(lp.horizon), float(lp.Ts), w, len(lp.neighbours), int(slots),
                float(lp.d_safe), collision, float(penalty_weight))
     tpl = _TEMPLATES.get(key)
     if tpl is None:
-        tpl = LocalNLPTemplate(lp.horizon, lp.Ts, lp.weights, len(lp.neighbours), tuple(others),
+        tpl = LocalNLPTemplate(lp.horizon, lp.Ts, lp.weights, len(lp.neighbours), int(slots),
                                lp.d_safe, collision, penalty_weight)
         _TEMPLATES[key] = tpl
     return tpl

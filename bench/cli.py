@@ -176,12 +176,17 @@ def cmd_run(args: argparse.Namespace) -> int:
             "bench_version": __version__, "profile": profile.name, "sets": list(sets),
             "executor": executor, "jobs": args.jobs, "scheduler": args.scheduler,
             "repeats": profile.repeats if args.repeats is None else args.repeats,
+            "sequence_repeats": (profile.sequence_repeats if args.repeats is None
+                                 else args.repeats),
             "settings": {"max_iter": settings.max_iter, "time_limit": settings.time_limit},
             "solvers": spec_dicts(sorted(specs.values(), key=lambda s: s.name)),
             "tolerances": {k: v.format(max_iter=settings.max_iter,
                                        max_iter5=5 * settings.max_iter,
                                        tl=settings.time_limit) for k, v in TOLERANCES.items()},
             "profile_detail": {"dmpc_horizons": list(profile.dmpc_horizons),
+                               "solvers": {k: (v if isinstance(v, list) else
+                                               {str(h): p for h, p in v.items()})
+                                           for k, v in profile.solvers.items()},
                                "dmpc_steps": profile.dmpc_steps,
                                "scaled": [list(s) for s in profile.scaled],
                                "scaled_steps": profile.scaled_steps,

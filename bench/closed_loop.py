@@ -52,7 +52,8 @@ class CasadiLocalSolver:
         from .casadi_dmpc import template_for
         from .problems import NLP
 
-        tpl = template_for(lp, self.others, self.collision, self.penalty_weight)
+        # one slot per other robot: every selection of collision rows fits
+        tpl = template_for(lp, len(self.others), self.collision, self.penalty_weight)
 
         def casadi() -> tuple:
             return (("dmpc", id(tpl)),

@@ -21,15 +21,23 @@ SETS = ("hs", "dmpc", "scaled", "closed-loop")
 
 _HS_FULL = ["sqpkit-*-an-bfgs", "sqpkit-*-fd-bfgs", "sqpkit-*-an-exact", "slsqp-*",
             "trust-constr-*", "ipopt-exact", "ipopt-lbfgs", "sqpmethod-exact", "sqpmethod-lbfgs"]
-_DMPC_FULL = ["sqpkit-*-an-bfgs-warm", "sqpkit-*-an-bfgs", "sqpkit-daqp-fd-bfgs-warm",
-              "sqpkit-daqp-an-gn-warm", "sqpkit-daqp-an-gn", "slsqp-an", "slsqp-fd",
-              "trust-constr-an-bfgs", "ipopt-exact", "ipopt-exact-warm", "sqpmethod-gn",
-              "sqpmethod-gn-warm"]
+#: Every DMPC configuration: each QP backend cold and warm, the derivative variants, the others.
+_DMPC_ALL = ["sqpkit-*-an-bfgs-warm", "sqpkit-*-an-bfgs", "sqpkit-daqp-fd-bfgs-warm",
+             "sqpkit-daqp-an-gn-warm", "sqpkit-daqp-an-gn", "slsqp-an", "slsqp-fd",
+             "trust-constr-an-bfgs", "ipopt-exact", "ipopt-exact-warm", "sqpmethod-gn",
+             "sqpmethod-gn-warm"]
+#: The configurations that stay affordable at long horizons.
+_DMPC_CORE = ["sqpkit-daqp-an-bfgs-warm", "sqpkit-daqp-an-bfgs", "sqpkit-daqp-an-gn-warm",
+              "sqpkit-daqp-an-gn", "slsqp-an", "slsqp-fd", "ipopt-exact", "ipopt-exact-warm",
+              "sqpmethod-gn", "sqpmethod-gn-warm"]
 _SCALED = ["sqpkit-daqp-an-bfgs-warm", "sqpkit-daqp-an-gn-warm", "slsqp-an", "ipopt-exact-warm",
            "sqpmethod-gn-warm"]
-_CLOSED_FULL = ["sqpkit-*-an-bfgs-warm", "sqpkit-daqp-an-bfgs", "sqpkit-daqp-an-gn-warm",
-                "sqpkit-daqp-fd-bfgs-warm", "slsqp-fd", "slsqp-an", "ipopt-exact-warm",
-                "sqpmethod-gn-warm"]
+_CLOSED_KEY = ["sqpkit-daqp-an-bfgs-warm", "sqpkit-daqp-an-bfgs", "sqpkit-daqp-an-gn-warm",
+               "sqpkit-daqp-fd-bfgs-warm", "slsqp-fd", "slsqp-an", "ipopt-exact-warm",
+               "sqpmethod-gn-warm"]
+#: The QP backends fast enough for the 63 s closed loop in the medium profile.
+_FAST_BACKENDS = ["sqpkit-quadprog-an-bfgs-warm", "sqpkit-piqp-an-bfgs-warm",
+                  "sqpkit-proxqp-an-bfgs-warm", "sqpkit-clarabel-an-bfgs-warm"]
 
 
 @dataclass(frozen=True)
@@ -48,9 +56,14 @@ class Profile:
     scaled_steps : int
     closed_loop_duration : float or None
         Simulated time [s] of the closed-loop comparison (None: the scenario's, 63 s).
-    solvers : dict set -> list of glob patterns
+    solvers : dict
+        Per set, a list of glob patterns over configuration names; for ``dmpc`` also a dict
+        horizon -> patterns.
     repeats : int
-        Solves per timing (median); sequences are replayed this many times.
+        Solves per timing of a single problem (median).
+    sequence_repeats : int
+        Replays of each recorded sequence (per-step median); one replay already gives a
+        median over every robot and step.
     settings : Settings
     """
 
@@ -63,6 +76,7 @@ class Profile:
     closed_loop_duration: Optional[float] = None
     solvers: dict = field(default_factory=dict)
     repeats: int = 3
+    sequence_repeats: int = 1
     settings: Settings = field(default_factory=Settings)
 
 
@@ -84,22 +98,29 @@ PROFILES: dict[str, Profile] = {
         repeats=1, settings=Settings(max_iter=200, time_limit=5.0),
     ),
     "medium": Profile(
-        name="medium", dmpc_steps=30, scaled_steps=5, closed_loop_duration=20.0,
-        solvers={"hs": _HS_FULL, "dmpc": _DMPC_FULL, "scaled": _SCALED,
-                 "closed-loop": _CLOSED_FULL},
+        name="medium", dmpc_steps=30, scaled_steps=10,
+        solvers={"hs": _HS_FULL,
+                 "dmpc": {5: _DMPC_ALL, 10: _DMPC_ALL, 20: _DMPC_CORE, 40: _DMPC_CORE},
+                 "scaled": _SCALED, "closed-loop": _CLOSED_KEY + _FAST_BACKENDS},
         repeats=3,
     ),
     "full": Profile(
-        name="full",
-        solvers={"hs": _HS_FULL, "dmpc": _DMPC_FULL, "scaled": _SCALED,
-                 "closed-loop": _CLOSED_FULL},
-        repeats=3,
+        name="full", dmpc_steps=60, scaled_steps=20,
+        solvers={"hs": _HS_FULL, "dmpc": _DMPC_ALL, "scaled": _SCALED,
+                 "closed-loop": _CLOSED_KEY + ["sqpkit-*-an-bfgs-warm"]},
+        repeats=3, sequence_repeats=3,
     ),
 }
 
 
-def _specs(profile: Profile, set_name: str, patterns: Optional[str]) -> list[SolverSpec]:
-    specs = select_specs(profile.solvers.get(set_name, []), list(all_specs().values()))
+def _specs(profile: Profile, set_name: str, patterns: Optional[str],
+           horizon: Optional[int] = None) -> list[SolverSpec]:
+    """The profile's configurations for a set (and horizon), narrowed by ``patterns``."""
+    pats = profile.solvers.get(set_name, [])
+    if isinstance(pats, dict):
+        pats = pats.get(horizon, []) if horizon is not None else sorted(
+            {p for v in pats.values() for p in v})
+    specs = select_specs(pats, list(all_specs().values()))
     return select_specs(patterns, specs) if patterns else specs
 
 
@@ -155,6 +176,7 @@ def measure_items(profile: Profile, sets: tuple, patterns: Optional[str],
     from .problems import default_scenario, hs_names
 
     reps = profile.repeats if repeats is None else repeats
+    seq_reps = profile.sequence_repeats if repeats is None else repeats
     st = settings or profile.settings
     items: list[WorkItem] = []
     if "hs" in sets:
@@ -169,18 +191,17 @@ def measure_items(profile: Profile, sets: tuple, patterns: Optional[str],
     for set_name in ("dmpc", "scaled"):
         if set_name not in sets:
             continue
-        specs = [s for s in _specs(profile, set_name, patterns) if s.applies("gn", True)]
-        for _, name, _cfg in [s for s in _scenarios(profile, (set_name,))]:
+        for _, name, cfg in _scenarios(profile, (set_name,)):
             rec = recordings[name]
             sc = rec.scenario
-            for robot in range(sc["n_robots"]):
-                seq = f"{name}-r{robot}"
-                for spec in specs:
-                    cost = 10.0 * len(rec.steps[robot]) * sc["horizon"] ** 2 / 100.0
-                    items.append(WorkItem(
-                        key=f"{set_name}|{seq}|{spec.name}", kind="sequence", set=set_name,
-                        problem=seq, solver=spec, settings=st, repeats=reps,
-                        payload=(sc, robot, rec.steps[robot]), cost=cost))
+            specs = [s for s in _specs(profile, set_name, patterns, sc["horizon"])
+                     if s.applies("gn", True)]
+            steps = sum(len(seq) for seq in rec.steps)
+            for spec in specs:
+                items.append(WorkItem(
+                    key=f"{set_name}|{name}|{spec.name}", kind="sequence", set=set_name,
+                    problem=name, solver=spec, settings=st, repeats=seq_reps,
+                    payload=(sc, rec.steps), cost=steps * sc["horizon"] ** 2 / 10.0))
     if "closed-loop" in sets:
         cfg = default_scenario()
         if profile.closed_loop_duration is not None:

@@ -428,8 +428,13 @@ def local_problem(scenario: dict, robot: int, step: dict, hessian: str = "gauss-
     return lp
 
 
-def dmpc_nlp(name: str, scenario: dict, robot: int, step: dict) -> NLP:
-    """A recorded local problem as an :class:`NLP` (objective Hessian: Gauss-Newton)."""
+def dmpc_nlp(name: str, scenario: dict, robot: int, step: dict,
+             slots: Optional[int] = None) -> NLP:
+    """A recorded local problem as an :class:`NLP` (objective Hessian: Gauss-Newton).
+
+    ``slots``: collision rows per horizon step of the CasADi form (default: one per robot it
+    keeps away from, which always fits; see :class:`bench.casadi_dmpc.LocalNLPTemplate`).
+    """
     lp = local_problem(scenario, robot, step)
     cons = []
     if lp.collision is not None:
@@ -439,7 +444,8 @@ def dmpc_nlp(name: str, scenario: dict, robot: int, step: dict) -> NLP:
     def casadi() -> tuple:
         from .casadi_dmpc import template_for
 
-        tpl = template_for(lp, others, scenario["collision"], scenario["penalty_weight"])
+        n_slots = len(others) if slots is None else min(int(slots), len(others))
+        tpl = template_for(lp, n_slots, scenario["collision"], scenario["penalty_weight"])
 
         def builder() -> tuple:
             return tpl.nlp(), {"gn_hess_lag": tpl.gauss_newton_hess_lag}
@@ -479,7 +485,7 @@ def _reference_optima(rec: Recording) -> None:
                         solvers[key] = ca.nlpsol("ref", "ipopt", nlp_dict, {
                             "print_time": False, "ipopt.print_level": 0, "ipopt.sb": "yes",
                             "ipopt.tol": 1e-12, "ipopt.max_iter": 3000})
-                    a = dict(args)
+                    a = {k: args[k] for k in ("p", "lbx", "ubx", "lbg", "ubg")}
                     a["x0"] = x0
                     x = solvers[key](**a)["x"].full().ravel()
                 else:  # pragma: no cover

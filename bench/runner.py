@@ -120,25 +120,34 @@ def _single(item: WorkItem) -> list[dict]:
 
 
 def _sequence(item: WorkItem) -> list[dict]:
+    """Every robot's recorded sequence, each in step order (warm starts along it); the
+    solver is shared by the robots (CasADi: one parametric solver per problem structure)."""
+    from .casadi_dmpc import slots_needed
     from .problems import dmpc_nlp
 
-    scenario, robot, steps = item.payload
-    nlps = [dmpc_nlp(f"{item.problem}/k{k:03d}", scenario, robot, s) for k, s in enumerate(steps)]
+    scenario, sequences = item.payload
     runner = make_runner(item.solver, item.settings)
-    replays: list[list[dict]] = []
-    for r in range(max(1, item.repeats)):
-        runner.reset()
-        t0 = time.perf_counter()
-        replays.append([measure(runner, nlp) for nlp in nlps])
-        if r == 0 and (time.perf_counter() - t0) / max(1, len(nlps)) > LONG_RUN_S:
-            break
+    # CasADi forms: as many collision-row slots per step as the recording ever needs
+    slots = max((slots_needed(s["collision_steps"]) for seq in sequences for s in seq), default=0)
     out = []
-    for k, nlp in enumerate(nlps):
-        rec = _combine([rep[k] for rep in replays])
-        rec.update({"set": item.set, "problem": nlp.name, "group": item.problem, "step": k,
-                    "t_build": runner.t_build if k == 0 else 0.0,
-                    **{f"meta_{key}": v for key, v in nlp.meta.items()}})
-        out.append(rec)
+    for robot, steps in enumerate(sequences):
+        group = f"{item.problem}-r{robot}"
+        nlps = [dmpc_nlp(f"{group}/k{k:03d}", scenario, robot, s, slots=slots)
+                for k, s in enumerate(steps)]
+        build0 = runner.t_build
+        replays: list[list[dict]] = []
+        for r in range(max(1, item.repeats)):
+            runner.reset()
+            t0 = time.perf_counter()
+            replays.append([measure(runner, nlp) for nlp in nlps])
+            if r == 0 and (time.perf_counter() - t0) / max(1, len(nlps)) > LONG_RUN_S:
+                break
+        for k, nlp in enumerate(nlps):
+            rec = _combine([rep[k] for rep in replays])
+            rec.update({"set": item.set, "problem": nlp.name, "group": group, "step": k,
+                        "t_build": (runner.t_build - build0) if k == 0 else 0.0,
+                        **{f"meta_{key}": v for key, v in nlp.meta.items()}})
+            out.append(rec)
     return out
 
 
@@ -326,7 +335,7 @@ class RunFile:
 
 def read_run(path: Path | str) -> dict[str, Any]:
     """``{'header', 'items', 'records', 'footers'}`` of a run file (records sorted by
-    ``(key, step)``); a truncated last line is skipped."""
+    ``(key, group, step)``); a truncated last line is skipped."""
     header: dict = {}
     items: dict[str, dict] = {}
     footers: list[dict] = []
@@ -350,7 +359,7 @@ def read_run(path: Path | str) -> dict[str, Any]:
     for key in sorted(items):
         for r in items[key]["records"]:
             records.append(dict(r, key=key))
-    records.sort(key=lambda r: (r["key"], r.get("step", 0)))
+    records.sort(key=lambda r: (r["key"], r.get("group", ""), r.get("step", 0)))
     return {"header": header, "items": [items[k] for k in sorted(items)], "records": records,
             "footers": footers}
 

@@ -17,7 +17,8 @@ Stopping rules (stated in the report):
   ``maxiter=5 max_iter``,
   stopped by its callback at the time limit.
 * IPOPT: ``tol=1e-8``, ``max_iter=3000``, ``max_wall_time`` = the time limit.
-* sqpmethod (qrqp): ``tol_pr=tol_du=1e-8``, ``max_iter=max_iter``.
+* sqpmethod (qrqp): ``tol_pr=tol_du=1e-8``, ``max_iter=max_iter``, stopped at the time limit
+  by an iteration callback (it has no time-limit option).
 
 Evaluation counts and the evaluation time of the Python-callable solvers (sqpkit, SLSQP,
 trust-constr) are measured by wrapping the problem's functions (finite-difference calls
@@ -58,7 +59,8 @@ TOLERANCES = {
     "trust-constr": "gtol=1e-10, xtol=1e-12, barrier_tol=1e-10, maxiter={max_iter5}, "
                     "stopped at {tl} s",
     "ipopt": "tol=1e-8, max_iter=3000, max_wall_time={tl} s (exact derivatives by CasADi AD)",
-    "sqpmethod": "qpsol=qrqp, tol_pr=tol_du=1e-8, max_iter={max_iter} (CasADi AD)",
+    "sqpmethod": "qpsol=qrqp, tol_pr=tol_du=1e-8, max_iter={max_iter}, stopped at {tl} s by an "
+                 "iteration callback (CasADi AD)",
 }
 
 #: Record fields that depend on timing (left out when comparing executors).
@@ -406,18 +408,26 @@ class CasadiRunner(Runner):
 
     def prepare(self, nlp: NLP) -> tuple[Any, dict]:
         key, builder, args = nlp.casadi()
-        solver = self.cache.get(key)
-        if solver is None:
+        entry = self.cache.get(key)
+        if entry is None:
             t0 = time.perf_counter()
             nlp_dict, extras = builder()
-            solver = self.ca.nlpsol("bench", self.spec.family, nlp_dict, self._options(extras))
+            opts = self._options(extras)
+            deadline = None
+            if self.spec.family == "sqpmethod":
+                deadline = _deadline_callback(nlp_dict["x"].numel(), nlp_dict["g"].numel(),
+                                              nlp_dict["p"].numel() if "p" in nlp_dict else 0)
+                opts["iteration_callback"] = deadline
+            entry = (self.ca.nlpsol("bench", self.spec.family, nlp_dict, opts), deadline)
             self.t_build += time.perf_counter() - t0
-            self.cache[key] = solver
-        return solver, args
+            self.cache[key] = entry
+        return entry, args
 
     def _solve(self, nlp: NLP, meter: _Meter, prepared: Any) -> Outcome:
-        solver, args = prepared
+        (solver, deadline), args = prepared
         call = {k: args[k] for k in ("x0", "p", "lbx", "ubx", "lbg", "ubg")}
+        if deadline is not None:
+            deadline.deadline = time.perf_counter() + self.settings.time_limit
         if self.spec.warm and self.prev is not None and self.prev[0] == (
                 call["lbg"].shape, call["x0"].shape):
             call["lam_x0"], call["lam_g0"] = self.prev[1], self.prev[2]
@@ -435,6 +445,40 @@ class CasadiRunner(Runner):
         return Outcome(x=x, status=str(st.get("return_status", "")), solver_success=ok,
                        nit=int(st.get("iter_count", 0)), nqp=nqp, t_qp=t_qp, t_eval=t_eval,
                        counts=counts)
+
+
+def _deadline_callback(nx: int, ng: int, np_: int) -> Any:
+    """A CasADi ``iteration_callback`` that stops a solve at ``cb.deadline`` (perf_counter
+    seconds): sqpmethod has no time-limit option of its own."""
+    import casadi as ca
+
+    class Deadline(ca.Callback):
+        def __init__(self) -> None:
+            ca.Callback.__init__(self)
+            self.deadline = math.inf
+            self.construct("bench_deadline", {})
+
+        def get_n_in(self) -> int:
+            return ca.nlpsol_n_out()
+
+        def get_n_out(self) -> int:
+            return 1
+
+        def get_name_in(self, i: int) -> str:
+            return ca.nlpsol_out(i)
+
+        def get_name_out(self, i: int) -> str:
+            return "ret"
+
+        def get_sparsity_in(self, i: int) -> Any:
+            name = ca.nlpsol_out(i)
+            size = {"f": 1, "x": nx, "lam_x": nx, "g": ng, "lam_g": ng, "lam_p": np_}.get(name)
+            return ca.Sparsity.dense(size) if size is not None else ca.Sparsity(0, 0)
+
+        def eval(self, arg: Any) -> list:
+            return [1 if time.perf_counter() > self.deadline else 0]
+
+    return Deadline()
 
 
 _RUNNERS = {"sqpkit": SqpkitRunner, "slsqp": SlsqpRunner, "trust-constr": TrustConstrRunner,

@@ -37,6 +37,29 @@ def _random_local_problem(rng, collision, Np=7):
     return lp
 
 
+def test_fewer_slots_same_problem():
+    """A template with only as many row slots as the problem needs gives the same values."""
+    from bench.casadi_dmpc import LocalNLPTemplate, slots_needed
+
+    rng = np.random.default_rng(11)
+    lp = _random_local_problem(rng, "constraint")
+    need = slots_needed(lp.collision_steps)
+    assert 1 <= need <= 3
+    full = LocalNLPTemplate(lp.horizon, lp.Ts, lp.weights, 2, 3, lp.d_safe, "constraint")
+    small = LocalNLPTemplate(lp.horizon, lp.Ts, lp.weights, 2, need, lp.d_safe, "constraint")
+    u = rng.uniform(-1.5, 1.5, size=lp.n)
+    vals = []
+    for tpl in (full, small):
+        a = tpl.parameters(lp)
+        F = tpl.functions()
+        vals.append((float(F["obj"](u, a["p"])), F["cons"](u, a["p"]).full().ravel()[a["rows"]]))
+    assert vals[0][0] == vals[1][0]
+    np.testing.assert_array_equal(vals[0][1], vals[1][1])
+    with pytest.raises(ValueError, match="slots"):
+        LocalNLPTemplate(lp.horizon, lp.Ts, lp.weights, 2, need - 1, lp.d_safe,
+                         "constraint").parameters(lp)
+
+
 @pytest.mark.parametrize("collision", ["constraint", "penalty", "off"])
 def test_casadi_model_matches_dmpc(collision):
     from bench.casadi_dmpc import LocalNLPTemplate
@@ -45,8 +68,8 @@ def test_casadi_model_matches_dmpc(collision):
     for trial in range(3):
         lp = _random_local_problem(rng, collision)
         assert collision == "off" or lp.collision_steps.size > 0
-        tpl = LocalNLPTemplate(lp.horizon, lp.Ts, lp.weights, 2, (0, 2, 3), lp.d_safe,
-                               collision, 1000.0)
+        tpl = LocalNLPTemplate(lp.horizon, lp.Ts, lp.weights, 2, 3, lp.d_safe, collision,
+                               1000.0)
         F = tpl.functions()
         args = tpl.parameters(lp)
         for _ in range(4):
@@ -60,10 +83,10 @@ def test_casadi_model_matches_dmpc(collision):
             np.testing.assert_allclose(F["states"](u, args["p"]).full(), lp.predict(u),
                                        rtol=1e-12, atol=1e-12)
             if collision == "constraint":
-                on = np.isfinite(args["lbg"])
-                c_ca = F["cons"](u, args["p"]).full().ravel()[on]
-                J_ca = F["cons_jac"](u, args["p"]).full()[on]
-                # casadi rows are (robot slot, step) ordered like dmpc's selection
+                rows = args["rows"]  # dmpc's rows, in dmpc's order
+                assert np.isfinite(args["lbg"]).sum() == rows.size == lp.collision_steps.size
+                c_ca = F["cons"](u, args["p"]).full().ravel()[rows]
+                J_ca = F["cons_jac"](u, args["p"]).full()[rows]
                 np.testing.assert_allclose(c_ca, lp.collision.fun(u), rtol=1e-12, atol=1e-12)
                 np.testing.assert_allclose(J_ca, lp.collision.jac(u), rtol=1e-10, atol=1e-10)
 
@@ -73,8 +96,7 @@ def test_gauss_newton_hess_lag_matches_dmpc():
 
     rng = np.random.default_rng(3)
     lp = _random_local_problem(rng, "constraint")
-    tpl = LocalNLPTemplate(lp.horizon, lp.Ts, lp.weights, 2, (0, 2, 3), lp.d_safe,
-                           "constraint", 1000.0)
+    tpl = LocalNLPTemplate(lp.horizon, lp.Ts, lp.weights, 2, 3, lp.d_safe, "constraint", 1000.0)
     H = tpl.gauss_newton_hess_lag()
     args = tpl.parameters(lp)
     u = rng.uniform(-1.5, 1.5, size=lp.n)
@@ -160,8 +182,11 @@ def test_quick_profile_records(quick_runs):
             if r["family"] == "sqpkit":
                 assert r["nqp"] >= 1 and r["t_qp"] is not None
     # the DMPC sequences are replayed in order, every step recorded
-    steps = [r["step"] for r in records if r["key"] == "dmpc|dmpc-h5-r1|slsqp-an"]
-    assert steps == list(range(len(steps))) and len(steps) == 6
+    steps = [r["step"] for r in records
+             if r["key"] == "dmpc|dmpc-h5|slsqp-an" and r["group"] == "dmpc-h5-r1"]
+    assert steps == list(range(6))
+    assert {r["group"] for r in records if r["key"] == "dmpc|dmpc-h5|slsqp-an"} == {
+        f"dmpc-h5-r{i}" for i in range(5)}
     # on these easy problems everyone succeeds with analytic gradients
     hs = [r for r in records if r["set"] == "hs" and r["solver"] in ("sqpkit-daqp-an-bfgs",
                                                                       "slsqp-an")]
