@@ -31,7 +31,7 @@ from pathlib import Path
 from typing import Optional, Sequence
 
 from . import __version__
-from .environment import REPO_ROOT, describe
+from .environment import REPO_ROOT, describe, load_average
 
 __all__ = ["main", "build_parser", "RESULTS_DIR", "RUNS_DIR"]
 
@@ -120,8 +120,15 @@ def cmd_run(args: argparse.Namespace) -> int:
     from .problems import source_hash
     from .runner import RunFile, read_run, run_items, save_cached, spec_dicts
     from .solvers import TOLERANCES
-    from .summary import (CLOSED_HEADERS, HS_HEADLINE_HEADERS, closed_loop_table, hs_headline,
-                          markdown_table)
+    from .summary import (
+        CLOSED_HEADERS,
+        DMPC_HEADLINE_HEADERS,
+        HS_HEADLINE_HEADERS,
+        closed_loop_table,
+        dmpc_headline,
+        hs_headline,
+        markdown_table,
+    )
 
     profile = PROFILES["quick" if args.quick else args.profile]
     settings = profile.settings
@@ -205,13 +212,15 @@ def cmd_run(args: argparse.Namespace) -> int:
     counts: dict[str, int] = {}
     for it in todo:
         counts[it.set] = counts.get(it.set, 0) + 1
-    print(f"run file: {path}\n{len(todo)} work items ({', '.join(f'{k}: {v}' for k, v in counts.items())}),"
-          f" {len(specs)} solver configurations, executor={executor}", flush=True)
+    per_set = ", ".join(f"{k}: {v}" for k, v in counts.items())
+    print(f"run file: {path}\n{len(todo)} work items ({per_set}), {len(specs)} solver "
+          f"configurations, executor={executor}", flush=True)
     t0 = time.perf_counter()
     run_items(todo, executor, args.jobs, args.scheduler, on_result=run.append, progress=progress)
     elapsed = time.perf_counter() - t0
     run.finish({"elapsed_s": elapsed, "elapsed_with_recording_s": time.perf_counter() - t_start,
                 "items_run": len(todo), "executor": executor, "jobs": args.jobs,
+                "load_avg_end": load_average(),
                 "finished": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")})
 
     # -- headline ------------------------------------------------------------------------------
@@ -222,9 +231,14 @@ def cmd_run(args: argparse.Namespace) -> int:
         print("\nHock-Schittkowski: solved to |f - f*| <= 1e-6 max(1, |f*|) with violation "
               "<= 1e-6")
         print(markdown_table(HS_HEADLINE_HEADERS, head))
+    head = dmpc_headline(records)
+    if head:
+        print("\nDMPC closed loop, default scenario: sqpkit vs the paper's SLSQP set-up "
+              "(per robot-step solve time)")
+        print(markdown_table(DMPC_HEADLINE_HEADERS, head))
     cl = closed_loop_table(records)
     if cl:
-        print("\nDMPC closed loop, default scenario (per robot-step solve time)")
+        print("\nDMPC closed loop, every configuration")
         print(markdown_table(CLOSED_HEADERS, cl))
     print(f"\nreport: python -m bench report --run {path}")
     return 0

@@ -13,9 +13,10 @@ import subprocess
 import sys
 from importlib import metadata
 from pathlib import Path
-from typing import Any
+from typing import Any, Optional
 
-__all__ = ["THREAD_VARS", "pin_threads", "describe", "git_revision", "PACKAGES", "worker_info"]
+__all__ = ["THREAD_VARS", "pin_threads", "describe", "git_revision", "PACKAGES", "worker_info",
+           "load_average"]
 
 #: Environment variables read by the BLAS / OpenMP runtimes NumPy, SciPy and the QP solvers use.
 THREAD_VARS = (
@@ -68,7 +69,7 @@ def _version(dist: str) -> str | None:
 
 
 def git_revision(root: Path = REPO_ROOT) -> dict[str, Any]:
-    """``{'commit', 'dirty', 'changed'}`` of the repository (None entries outside a git checkout)."""
+    """``{'commit', 'dirty', 'changed'}`` of the repository (None outside a git checkout)."""
     def git(*args: str) -> str | None:
         try:
             out = subprocess.run(["git", *args], cwd=root, capture_output=True, text=True,
@@ -143,6 +144,7 @@ def describe(argv: list[str] | None = None) -> dict[str, Any]:
             "cpu_logical": os.cpu_count(),
             "cpu_physical": cpu_physical,
             "memory_gb": mem_gb,
+            "load_avg": load_average(),
         },
         "python": {"version": platform.python_version(), "implementation":
                    platform.python_implementation(), "executable": sys.executable},
@@ -154,6 +156,14 @@ def describe(argv: list[str] | None = None) -> dict[str, Any]:
             **_blas(),
         },
     }
+
+
+def load_average() -> Optional[list[float]]:
+    """1, 5 and 15 minute load averages (other work on the machine skews timings)."""
+    try:
+        return [round(v, 2) for v in os.getloadavg()]
+    except (AttributeError, OSError):  # pragma: no cover - not on every platform
+        return None
 
 
 def worker_info() -> dict[str, Any]:

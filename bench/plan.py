@@ -35,9 +35,6 @@ _SCALED = ["sqpkit-daqp-an-bfgs-warm", "sqpkit-daqp-an-gn-warm", "slsqp-an", "ip
 _CLOSED_KEY = ["sqpkit-daqp-an-bfgs-warm", "sqpkit-daqp-an-bfgs", "sqpkit-daqp-an-gn-warm",
                "sqpkit-daqp-fd-bfgs-warm", "slsqp-fd", "slsqp-an", "ipopt-exact-warm",
                "sqpmethod-gn-warm"]
-#: The QP backends fast enough for the 63 s closed loop in the medium profile.
-_FAST_BACKENDS = ["sqpkit-quadprog-an-bfgs-warm", "sqpkit-piqp-an-bfgs-warm",
-                  "sqpkit-proxqp-an-bfgs-warm", "sqpkit-clarabel-an-bfgs-warm"]
 
 
 @dataclass(frozen=True)
@@ -100,8 +97,8 @@ PROFILES: dict[str, Profile] = {
     "medium": Profile(
         name="medium", dmpc_steps=30, scaled_steps=10,
         solvers={"hs": _HS_FULL,
-                 "dmpc": {5: _DMPC_ALL, 10: _DMPC_ALL, 20: _DMPC_CORE, 40: _DMPC_CORE},
-                 "scaled": _SCALED, "closed-loop": _CLOSED_KEY + _FAST_BACKENDS},
+                 "dmpc": {5: _DMPC_ALL, 10: _DMPC_ALL, 20: _DMPC_ALL, 40: _DMPC_CORE},
+                 "scaled": _SCALED, "closed-loop": _CLOSED_KEY + ["sqpkit-*-an-bfgs-warm"]},
         repeats=3,
     ),
     "full": Profile(
@@ -156,7 +153,7 @@ def record_items(profile: Profile, sets: tuple, cache_dir: Path, source: str
     """Recording work items still to run, the recordings found in the cache, and the cache
     file of every recording (by recording name)."""
     items, cached, paths = [], {}, {}
-    for set_name, name, cfg in _scenarios(profile, sets):
+    for _set_name, name, cfg in _scenarios(profile, sets):
         path = cache_path(cache_dir, name, _digest(cfg, source))
         paths[name] = path
         rec = load_cached(path)
@@ -191,7 +188,7 @@ def measure_items(profile: Profile, sets: tuple, patterns: Optional[str],
     for set_name in ("dmpc", "scaled"):
         if set_name not in sets:
             continue
-        for _, name, cfg in _scenarios(profile, (set_name,)):
+        for _, name, _cfg in _scenarios(profile, (set_name,)):
             rec = recordings[name]
             sc = rec.scenario
             specs = [s for s in _specs(profile, set_name, patterns, sc["horizon"])

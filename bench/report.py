@@ -2,11 +2,12 @@
 matplotlib).
 
 ``python -m bench report [--run FILE] [--out DIR]`` writes ``DIR/report.md``,
-``DIR/figures/*.png`` and a copy of the run file as ``DIR/run.jsonl``.
+``DIR/figures/*.png`` and a gzipped copy of the run file as ``DIR/run.jsonl.gz``.
 """
 
 from __future__ import annotations
 
+import gzip
 import shutil
 from pathlib import Path
 from typing import Any
@@ -17,10 +18,12 @@ from .runner import read_run
 from .summary import (
     BASELINE,
     CLOSED_HEADERS,
+    DMPC_HEADLINE_HEADERS,
     HS_HEADLINE_HEADERS,
     QP_HEADERS,
     SGM_SHIFT,
     closed_loop_table,
+    dmpc_headline,
     fmt,
     hs_headline,
     loglog_slope,
@@ -129,7 +132,7 @@ def _scaling_figure(series: dict, path: Path) -> dict:
     plt = _plt()
     slopes: dict = {"horizon": {}, "robots": {}}
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.5))
-    from matplotlib.ticker import NullFormatter
+    from matplotlib.ticker import FuncFormatter, NullFormatter
 
     for ax, kind, xlabel in ((axes[0], "horizon", f"horizon Np [steps] (5 robots, "
                               f"{series.get('horizon_set')} set)"),
@@ -149,6 +152,9 @@ def _scaling_figure(series: dict, path: Path) -> dict:
             ax.set_xticks(sorted(ticks))
             ax.set_xticklabels([str(t) for t in sorted(ticks)])
             ax.xaxis.set_minor_formatter(NullFormatter())
+        ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:g}"))
+        ax.yaxis.set_minor_formatter(FuncFormatter(
+            lambda v, _: f"{v:g}" if f"{v:.0e}"[0] in "25" else ""))
         ax.set_xlabel(xlabel)
         ax.set_ylabel("median solve time per robot-step [ms]")
         ax.grid(True, which="both", alpha=0.3)
@@ -198,7 +204,8 @@ def _env_section(header: dict, footers: list[dict], run_name: str) -> list[str]:
         f"configurations, {header.get('items')} work items, {elapsed / 60:.1f} min "
         f"({with_rec / 60:.1f} min with the closed-loop recordings)",
         f"* **Machine:** {m.get('cpu')} ({m.get('cpu_logical')} logical CPUs, "
-        f"{m.get('cpu_physical')} physical), {m.get('memory_gb')} GB, {m.get('platform')}",
+        f"{m.get('cpu_physical')} physical), {m.get('memory_gb')} GB, {m.get('platform')}"
+        + (f"; load average at the start {m['load_avg']}" if m.get("load_avg") else ""),
         f"* **Python** {py.get('version')}; "
         + ", ".join(f"{k} {v}" for k, v in sorted(pk.items())),
         f"* **git:** `{git.get('commit')}`" + (" (working tree modified)" if git.get("dirty")
@@ -213,8 +220,9 @@ def _env_section(header: dict, footers: list[dict], run_name: str) -> list[str]:
     return lines
 
 
-def _hs_table(rows: list[dict]) -> str:
-    rows = sorted(rows, key=lambda r: (-r["solved"], r["sgm_time"]))
+def _hs_table(rows: list[dict], by_rate: bool = False) -> str:
+    rows = sorted(rows, key=lambda r: ((-r["rate"] if by_rate else -r["solved"]),
+                                       r["sgm_time"]))
     return markdown_table(
         ["solver", "solved", "incl. local min.", "SGM ms", "median ms", f"time / {BASELINE}",
          "median f+g evals", "median iters", "median KKT (solved)", "eval share"],
@@ -243,15 +251,19 @@ def _sequence_tables(records: list[dict], set_name: str) -> str:
 
 
 def write_report(run_path: Path, out_dir: Path) -> Path:
-    """Write ``out_dir/report.md``, ``out_dir/figures/*.png`` and ``out_dir/run.jsonl``."""
+    """Write ``out_dir/report.md``, ``out_dir/figures/*.png`` and ``out_dir/run.jsonl.gz``."""
     run = read_run(run_path)
     header, records, footers = run["header"], run["records"], run["footers"]
     out_dir.mkdir(parents=True, exist_ok=True)
     fig_dir = out_dir / "figures"
     fig_dir.mkdir(exist_ok=True)
-    copy = out_dir / "run.jsonl"
+    copy = out_dir / "run.jsonl.gz"
     if Path(run_path).resolve() != copy.resolve():
-        shutil.copyfile(run_path, copy)
+        if str(run_path).endswith(".gz"):
+            shutil.copyfile(run_path, copy)
+        else:
+            with open(run_path, "rb") as src, gzip.open(copy, "wb", compresslevel=9) as dst:
+                shutil.copyfileobj(src, dst)
     tol = header.get("tolerances", {})
 
     md: list[str] = ["# sqpkit solver bench: report", ""]
@@ -322,11 +334,13 @@ def write_report(run_path: Path, out_dir: Path) -> Path:
                "scratch; every configuration starts from the recorded initial guess (the "
                "shifted previous plan). Times are per robot-step.", "",
                _sequence_tables(records, set_name), "",
-               "Over all recorded problems of the set:", "", _hs_table(rows), ""]
+               "Over all recorded problems of the set (sorted by success rate, then SGM time; "
+               "configurations that ran at fewer horizons cover fewer, shorter problems - "
+               "compare them in the table above):", "", _hs_table(rows, by_rate=True), ""]
         sel = _dmpc_selection(records, set_name)
         if set_name == "dmpc" and _profile_figure(
                 records, set_name, sel, lambda r: r["t_total"], "time ratio to the best",
-                "Performance profile (time), DMPC local problems",
+                "Performance profile (time), DMPC local problems (horizons all ran)",
                 fig_dir / "dmpc_profile_time.png"):
             md += ["![DMPC time profile](figures/dmpc_profile_time.png)", ""]
 
@@ -349,21 +363,29 @@ def write_report(run_path: Path, out_dir: Path) -> Path:
         md += ["## QP backends (sqpkit, analytic gradients, damped BFGS)", "",
                "Speed (SGM on `hs`, median per-step time on `dmpc`), accuracy (median KKT "
                "residual of the solved `hs` runs), failures (QP_FAILED or exceptions), the "
-               "share of QP subproblems sqpkit's fallback had to hand to another backend, and "
-               "the warm-start effect on the DMPC sequences.", "",
+               "share of QP subproblems sqpkit's fallback had to hand to another backend (a "
+               "large share means the backend's own answers often failed sqpkit's check), and "
+               "the warm-start effect on the DMPC sequences (over the recorded problems every "
+               "backend ran, cold and warm).", "",
                markdown_table(QP_HEADERS, qrows), ""]
 
-    # -- closed loop ---------------------------------------------------------------------------------
+    # -- closed loop ------------------------------------------------------------------------------
     crows = closed_loop_table(records)
     if crows:
-        md += ["## DMPC closed loop, side by side", "",
-               "The default scenario simulated with each local solver (`slsqp-fd` is the "
+        head = dmpc_headline(records)
+        md += ["## DMPC closed loop, side by side", ""]
+        if head:
+            md += ["The comparison of the dmpc issue - sqpkit (analytic gradients, default QP "
+                   "backend, the scenario's BFGS, warm-started as dmpc does) against the paper's "
+                   "set-up (SLSQP, forward differences) and SLSQP with the same analytic gradient, "
+                   "in one run:", "", markdown_table(DMPC_HEADLINE_HEADERS, head), ""]
+        md += ["The default scenario simulated with each local solver (`slsqp-fd` is the "
                "paper's set-up: SLSQP with forward differences; `slsqp-an` the same SLSQP with "
                "sqpkit's analytic gradient). Solve time per robot-step over every robot and "
                "step; formation RMS is the mean over the followers after the transient; "
                "failures are robot-steps that fell back to the shifted previous plan. "
                "IPOPT and sqpmethod are built once per robot as parametric CasADi solvers "
-               "(the first step includes that build).", "",
+               "(the first step includes that build). All configurations:", "",
                markdown_table(CLOSED_HEADERS, crows), ""]
         if _closed_loop_figure(crows, fig_dir / "closed_loop.png"):
             md += ["![closed loop](figures/closed_loop.png)", ""]

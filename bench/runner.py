@@ -15,6 +15,7 @@ is ignored).
 
 from __future__ import annotations
 
+import gzip
 import json
 import math
 import os
@@ -96,7 +97,8 @@ def _combine(runs: list[dict]) -> dict:
     rec = dict(runs[0])
     for k in ("t_total", "t_eval", "t_qp"):
         rec[k] = _median([r.get(k) for r in runs])
-    rec["t_runs"] = [r["t_total"] for r in runs]
+    if len(runs) > 1:
+        rec["t_runs"] = [r["t_total"] for r in runs]
     rec["repeats"] = len(runs)
     first = comparable(runs[0])
     rec["repeat_mismatch"] = any(comparable(r) != first for r in runs[1:])
@@ -109,7 +111,7 @@ def _single(item: WorkItem) -> list[dict]:
     nlp = hs_nlp(item.problem)
     runner = make_runner(item.solver, item.settings)
     runs = []
-    for r in range(max(1, item.repeats)):
+    for _ in range(max(1, item.repeats)):
         runs.append(measure(runner, nlp))
         if runs[0]["t_total"] > LONG_RUN_S:
             break
@@ -163,9 +165,9 @@ def _closed_loop(item: WorkItem) -> list[dict]:
 
 
 def _record(item: WorkItem) -> Any:
-    from .problems import record_closed_loop
-
     import dmpc
+
+    from .problems import record_closed_loop
 
     cfg = dmpc.config_from_dict(item.payload)
     return record_closed_loop(item.problem, cfg)
@@ -180,10 +182,8 @@ def execute(item: WorkItem) -> dict[str, Any]:
                 "t_item": time.perf_counter() - t0}
     fn = {"single": _single, "sequence": _sequence, "closed_loop": _closed_loop}[item.kind]
     records = fn(item)
-    info = worker_info()
-    for r in records:
-        r["worker"] = info
-    return {"key": item.key, "records": records, "t_item": time.perf_counter() - t0}
+    return {"key": item.key, "records": records, "t_item": time.perf_counter() - t0,
+            "worker": worker_info()}
 
 
 def _worker_init() -> None:
@@ -320,7 +320,8 @@ class RunFile:
     def append(self, result: dict) -> None:
         line = json.dumps(_clean({"type": "item", "key": result["key"],
                                   "t_item": result.get("t_item"),
-                                  "records": result["records"]}))
+                                  "worker": result.get("worker"),
+                                  "records": result["records"]}), separators=(",", ":"))
         with open(self.path, "a") as fh:
             fh.write(line + "\n")
             fh.flush()
@@ -334,12 +335,13 @@ class RunFile:
 
 
 def read_run(path: Path | str) -> dict[str, Any]:
-    """``{'header', 'items', 'records', 'footers'}`` of a run file (records sorted by
-    ``(key, group, step)``); a truncated last line is skipped."""
+    """``{'header', 'items', 'records', 'footers'}`` of a run file, plain or gzipped (records
+    sorted by ``(key, group, step)``); a truncated last line is skipped."""
     header: dict = {}
     items: dict[str, dict] = {}
     footers: list[dict] = []
-    with open(path) as fh:
+    opener = gzip.open if str(path).endswith(".gz") else open
+    with opener(path, "rt") as fh:
         for line in fh:
             line = line.strip()
             if not line:

@@ -32,6 +32,7 @@ __all__ = [
     "scaling_series",
     "qp_backend_table",
     "closed_loop_table",
+    "dmpc_headline",
     "markdown_table",
     "fmt",
 ]
@@ -156,13 +157,15 @@ HS_HEADLINE_HEADERS = ["gradients", "sqpkit solved", "SLSQP solved", "sqpkit nfe
 
 def performance_profile(records: list[dict], set_name: str, solvers: list[str],
                         metric: Callable[[dict], float]) -> tuple[np.ndarray, dict]:
-    """Dolan-More profile: ``(taus, {solver: rho(taus)})`` over the problems of ``set_name``."""
+    """Dolan-More profile: ``(taus, {solver: rho(taus)})`` over the problems of ``set_name``
+    that every one of ``solvers`` ran."""
     table: dict[str, dict[str, float]] = defaultdict(dict)
     for r in records:
         if r.get("set") == set_name and r["solver"] in solvers:
             v = metric(r) if r["success"] else math.inf
             table[r["problem"]][r["solver"]] = v if v > 0 else 1e-12
-    problems = sorted(table)
+    present = {s for p in table.values() for s in p}
+    problems = sorted(p for p in table if present <= set(table[p]))
     ratios = {s: [] for s in solvers}
     for p in problems:
         best = min(table[p].values(), default=math.inf)
@@ -234,10 +237,19 @@ def qp_backend_table(records: list[dict]) -> list[list[Any]]:
     """Per QP backend (sqpkit, analytic gradients, damped BFGS): on ``hs`` solved count, SGM
     time, median KKT residual, QP failures and fallback share; on ``dmpc`` median per-step time
     cold and warm, the warm/cold time ratio and median iterations cold and warm."""
-    hs = {r["qp"]: r for r in solver_table(records, "hs")
-          if r["family"] == "sqpkit" and r["gradient"] == "analytic" and r["hessian"] == "bfgs"}
-    dm = {(r["qp"], r["warm"]): r for r in solver_table(records, "dmpc")
-          if r["family"] == "sqpkit" and r["gradient"] == "analytic" and r["hessian"] == "bfgs"}
+    def grid(r: dict) -> bool:
+        return (r.get("family") == "sqpkit" and r.get("gradient") == "analytic"
+                and r.get("hessian") == "bfgs")
+
+    hs = {r["qp"]: r for r in solver_table(records, "hs") if grid(r)}
+    # DMPC: only the problems every backend ran, cold and warm, so the columns compare
+    dm_recs = [r for r in records if r.get("set") == "dmpc" and grid(r)]
+    by_cfg: dict[str, set] = defaultdict(set)
+    for r in dm_recs:
+        by_cfg[r["solver"]].add(r["problem"])
+    common = set.intersection(*by_cfg.values()) if by_cfg else set()
+    dm = {(r["qp"], r["warm"]): r for r in solver_table(
+        [r for r in dm_recs if r["problem"] in common], "dmpc")}
     rows = []
     for qp in sorted(set(hs) | {q for q, _ in dm}):
         h = hs.get(qp)
@@ -279,6 +291,32 @@ def closed_loop_table(records: list[dict], baseline: str = "slsqp-fd") -> list[l
         ])
     return rows
 
+
+def dmpc_headline(records: list[dict], backend: Optional[str] = None) -> list[list[Any]]:
+    """sqpkit (analytic, default backend, warm as dmpc runs it) vs SLSQP with forward
+    differences (the paper) vs SLSQP with the analytic gradient, in the closed loop."""
+    if backend is None:
+        try:
+            import sqpkit
+
+            backend = sqpkit.DEFAULT_BACKEND
+        except ImportError:  # pragma: no cover
+            backend = "daqp"
+    rs = {r["solver"]: r for r in records if r.get("set") == "closed-loop"}
+    rows = []
+    for name, label in ((f"sqpkit-{backend}-an-bfgs-warm", "sqpkit, analytic gradients"),
+                        ("slsqp-fd", "SLSQP, forward differences (paper)"),
+                        ("slsqp-an", "SLSQP, analytic gradient")):
+        r = rs.get(name)
+        if r is not None:
+            rows.append([f"{label} (`{name}`)", 1e3 * r["t_solve_median"],
+                         1e3 * r["t_solve_p95"], r["nit_median"], r["formation_rms"],
+                         r["failures"]])
+    return rows if len(rows) > 1 else []
+
+
+DMPC_HEADLINE_HEADERS = ["solver", "median ms", "p95 ms", "SQP iters median",
+                         "formation RMS [m]", "failures"]
 
 CLOSED_HEADERS = ["solver", "median ms", "p95 ms", "median / SLSQP-fd", "SQP iters median",
                   "SQP iters mean", "formation RMS [m]", "formation max [m]", "min distance [m]",

@@ -65,7 +65,7 @@ def test_casadi_model_matches_dmpc(collision):
     from bench.casadi_dmpc import LocalNLPTemplate
 
     rng = np.random.default_rng(7)
-    for trial in range(3):
+    for _trial in range(3):
         lp = _random_local_problem(rng, collision)
         assert collision == "off" or lp.collision_steps.size > 0
         tpl = LocalNLPTemplate(lp.horizon, lp.Ts, lp.weights, 2, 3, lp.d_safe, collision,
@@ -171,6 +171,7 @@ def test_quick_profile_records(quick_runs):
     assert "commit" in env["git"]
     assert env["threads"]["env"]["OMP_NUM_THREADS"] == "1"
     assert run["footers"] and run["footers"][-1]["elapsed_s"] > 0
+    assert all(it["worker"]["omp_threads"] == "1" for it in run["items"])
     sets = {r["set"] for r in records}
     assert sets == {"hs", "dmpc", "scaled", "closed-loop"}
     needed = {"status", "success", "f", "viol", "kkt", "nit", "nfev", "ngev", "t_total",
@@ -206,17 +207,19 @@ def test_report_from_quick_run(quick_runs, tmp_path):
     assert "## DMPC closed loop, side by side" in text
     assert "## QP backends" in text
     assert "sqpkit >= SLSQP" in text
+    assert "SLSQP, forward differences (paper)" in text
     figs = {p.name for p in (tmp_path / "report" / "figures").glob("*.png")}
     assert {"hs_profile_time.png", "hs_profile_evals.png", "scaling.png",
             "closed_loop.png"} <= figs
     for name in figs:
         assert f"figures/{name}" in text
-    assert (tmp_path / "report" / "run.jsonl").exists()
+    copy = tmp_path / "report" / "run.jsonl.gz"
+    assert read_run(copy)["records"] == read_run(serial)["records"]
 
 
 def test_resume_skips_done_items(tmp_path):
-    args = ["--set", "hs", "--problems", "hs006,hs071,hs035", "--solvers", "slsqp-an,"
-            "sqpkit-daqp-an-bfgs", "--executor", "serial"]
+    args = ["--set", "hs", "--problems", "hs006,hs071,hs035", "--solvers",
+            "slsqp-an,sqpkit-daqp-an-bfgs", "--executor", "serial"]
     path = _run(tmp_path, *args)
     full = _comparable_records(path)
     lines = path.read_text().splitlines()
