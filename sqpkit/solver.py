@@ -72,8 +72,9 @@ class SQPOptions:
     max_time : float or None
         Wall-clock budget per solve in [s]; the best point found is returned on expiry.
     ftol : float
-        With ``stall_iter``: the run ends (status SMALL_STEP) when the merit function decreased
-        by less than ``ftol * max(1, |merit|)`` in each of ``stall_iter`` consecutive iterations.
+        With ``stall_iter``: the run ends (status SMALL_STEP) when, in each of ``stall_iter``
+        consecutive iterations, the merit function decreased by less than
+        ``ftol * max(1, |merit|)`` and the optimality measure did not halve its best value.
     stall_iter : int
         See ``ftol``.
     xtol : float
@@ -404,6 +405,7 @@ class _Run:
                 best = (key, x, f, g, c, J, lam, z)
 
         stalled = 0
+        best_opt = np.inf
         last_backend = ""
         stepped = None  # (sub, ls) of the step just taken, reported once the new KKT is known
         just_reset = False
@@ -538,9 +540,17 @@ class _Run:
                 nit += 1
                 break
             just_reset = False
-            # no progress for `stall_iter` iterations: the KKT test cannot be met (typically
-            # finite-difference noise); stop honestly instead of running out the budget
-            stalled = stalled + 1 if phi0 - ls.merit <= opt.ftol * max(1.0, abs(phi0)) else 0
+            # no progress for `stall_iter` iterations, neither in the merit nor in the
+            # optimality measure: the KKT test cannot be met (typically finite-difference
+            # noise); stop honestly instead of running out the budget
+            opt_now = max(k["scaled_stationarity"], k["scaled_complementarity"])
+            if ls.alpha < RESET_ALPHA and self.hess is not None and self.hess.n_resets == 0:
+                pass  # short steps: a poor quasi-Newton matrix; the reset below comes first
+            elif phi0 - ls.merit <= opt.ftol * max(1.0, abs(phi0)) and opt_now >= 0.5 * best_opt:
+                stalled += 1
+            else:
+                stalled = 0
+            best_opt = min(best_opt, opt_now)
             if stalled >= opt.stall_iter:
                 lam, z = sub.lam, sub.z
                 x, f, g, c, J = ls.x, *self._eval_all(ls.x)

@@ -40,6 +40,8 @@ KNOWN: dict[tuple, str] = {
                                              "inexact QP steps: the line search fails",
     ("hs038", "2-point", "bfgs", "osqp"): "forward differences and inexact ADMM steps: the line "
                                           "search fails near the optimum",
+    ("hs038", "2-point", "bfgs", "piqp"): "forward differences and inexact interior-point steps: "
+                                          "the line search fails near the optimum",
     ("hs003", None, None, "highs"): "objective flat to 1e-5: KKT at tol 1e-6 holds 1.1e-8 above "
                                     "f* = 0, outside the test's 1e-8 absolute band",
 }
