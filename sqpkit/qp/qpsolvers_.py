@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
-from .base import QPAnswer, QPBackend, QPData
+from .base import QPAnswer, QPBackend
 
 __all__ = ["QpsolversBackend", "DEFAULT_OPTIONS", "available"]
 
