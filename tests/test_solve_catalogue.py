@@ -42,6 +42,8 @@ KNOWN: dict[tuple, str] = {
                                           "search fails near the optimum",
     ("hs038", "2-point", "bfgs", "piqp"): "forward differences and inexact interior-point steps: "
                                           "the line search fails near the optimum",
+    ("hs104", "2-point", "exact", "scs"): "forward differences and SCS's inexact steps: the "
+                                          "line search fails (seen with scs 3.3.2, not 3.3.1)",
     ("hs003", None, None, "highs"): "objective flat to 1e-5: KKT at tol 1e-6 holds 1.1e-8 above "
                                     "f* = 0, outside the test's 1e-8 absolute band",
 }
