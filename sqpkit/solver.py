@@ -316,9 +316,6 @@ class _Run:
 
         return phi
 
-    def _lagrangian_grad(self, g: np.ndarray, J: np.ndarray, lam: np.ndarray) -> np.ndarray:
-        return g - J.T @ lam if J.size else g.copy()
-
     def _refined(self, g, J, c, x, lam, z, k):
         """Multipliers re-estimated on the active set, kept if they verify KKT better."""
         ev = self.ev
@@ -406,6 +403,7 @@ class _Run:
 
         stalled = 0
         best_opt = np.inf
+        qp_attempts: list[str] = []
         last_backend = ""
         stepped = None  # (sub, ls) of the step just taken, reported once the new KKT is known
         just_reset = False
@@ -450,7 +448,7 @@ class _Run:
             qp_time += sub.time
             if not sub.ok:
                 status = Status.QP_FAILED
-                self.qp_attempts = sub.attempts
+                qp_attempts = sub.attempts
                 break
             lam_trigger = ELASTIC_TRIGGER * k["scale"]
             if not sub.elastic and m and float(np.abs(sub.lam).max()) > lam_trigger:
@@ -571,9 +569,9 @@ class _Run:
                 break
             lam, z = sub.lam, sub.z
             if self.hess is not None:
-                s = x_new - x
-                y = self._lagrangian_grad(g_new, J_new, lam) - self._lagrangian_grad(g, J, lam)
-                self.hess.update(s, y)
+                # change of the Lagrangian gradient at the new multipliers (one product)
+                y = g_new - g - (J_new - J).T @ lam if m else g_new - g
+                self.hess.update(x_new - x, y)
             d_prev = x_new - x
             x, f, g, c, J = x_new, f_new, g_new, c_new, J_new
             nit += 1
@@ -596,7 +594,7 @@ class _Run:
         constr = [c[sl].copy() for sl in ev.slices]
         msg = status.message
         if status is Status.QP_FAILED:
-            msg += " Attempts: " + "; ".join(getattr(self, "qp_attempts", []))
+            msg += " Attempts: " + "; ".join(qp_attempts)
         res = SQPResult(
             x=x.copy(), fun=float(f), jac=jac, success=status.success, status=status,
             message=msg, nit=nit, nfev=ev.nfev, njev=ev.njev, nhev=ev.nhev, ncev=ev.ncev,
@@ -613,12 +611,12 @@ class _Run:
 
 
 def solve_options(options: dict[str, Any] | None, tol: float | None) -> dict[str, Any]:
-    """Merge ``minimize``'s ``tol`` into its ``options`` (``tol`` sets both tolerances unless
-    the options set them)."""
+    """Merge ``minimize``'s ``tol`` into its ``options``: it sets ``tol``, and ``constraint_tol``
+    when tighter than the default, unless the options set them."""
     opts = dict(options or {})
     if tol is not None:
         opts.setdefault("tol", tol)
-        opts.setdefault("constraint_tol", min(tol, SQPOptions.constraint_tol) if tol else tol)
+        opts.setdefault("constraint_tol", min(tol, SQPOptions.constraint_tol))
     return opts
 
 

@@ -163,7 +163,8 @@ def test_warm_start_reuses_hessian_and_multipliers():
     fresh = solver.solve(prob, cold.x + 1e-3)
     assert warm.success and fresh.success
     assert warm.nit < fresh.nit
-    np.testing.assert_array_equal(cold.state.B.shape, (2, 2))
+    # the state carries the learned BFGS matrix (positive definite, not the initial identity)
+    assert np.all(np.linalg.eigvalsh(cold.state.B) > 0) and not np.allclose(cold.state.B, np.eye(2))
 
 
 def test_exact_hessian_needs_constraint_hessians():
