@@ -92,9 +92,10 @@ def fd_jacobian(
     return J
 
 
-def _same(x: np.ndarray, key: np.ndarray | None) -> bool:
-    """Whether ``x`` is the cached point (identity first: the SQP loop passes the same arrays)."""
-    return key is not None and (x is key or np.array_equal(x, key))
+def _key(x: np.ndarray) -> bytes:
+    """Cache key of a point: its bytes (the solver's points are float64 arrays of shape (n,);
+    comparing bytes is far cheaper than ``np.array_equal`` for the sizes SQP works with)."""
+    return x.tobytes()
 
 
 class Evaluator:
@@ -102,7 +103,7 @@ class Evaluator:
 
     The constraint blocks are stacked into ``c(x)`` with bounds ``cl <= c(x) <= cu``; sizes are
     probed at ``x0`` (that evaluation is counted and cached). Cache keys are the arrays passed
-    in, which the solver never modifies in place; callers must not either.
+    in, by value; the returned arrays must not be modified in place.
     """
 
     def __init__(self, problem: Problem, x0: np.ndarray, rel_step: float | None = None):
@@ -112,13 +113,13 @@ class Evaluator:
         self.rel_step = rel_step
         self.nfev = self.njev = self.nhev = self.ncev = self.ncjev = 0
         self.time = 0.0
-        self._fx: np.ndarray | None = None
+        self._fx: bytes | None = None  # cache keys (see _key)
         self._f = 0.0
         self._g: np.ndarray | None = None
-        self._gx: np.ndarray | None = None
-        self._cx: np.ndarray | None = None
+        self._gx: bytes | None = None
+        self._cx: bytes | None = None
         self._c: np.ndarray = np.zeros(0)
-        self._Jx: np.ndarray | None = None
+        self._Jx: bytes | None = None
         self._J: np.ndarray = np.zeros((0, self.n))
         # probe the blocks' sizes at x0
         sizes, los, ups = [], [], []
@@ -154,7 +155,7 @@ class Evaluator:
                 "(lb > ub, NaN, or a bound at the wrong infinity); fix the block's lb/ub."
             )
         self.eq = self.cl == self.cu
-        self._cx = x0.copy()
+        self._cx = _key(x0)
         self._c = np.concatenate(vals) if vals else np.zeros(0)
         self.ncev += 1
         self.linear_rows = np.concatenate(
@@ -174,7 +175,9 @@ class Evaluator:
             self.time += time.perf_counter() - t0
 
     def _call_block(self, b: Any, x: np.ndarray) -> np.ndarray:
-        v = np.atleast_1d(np.asarray(self._user(f"{b.name}.fun", b.fun, x, *b.args), dtype=float))
+        v = self._user(f"{b.name}.fun", b.fun, x, *b.args)
+        if type(v) is not np.ndarray or v.dtype != np.float64 or v.ndim != 1:
+            v = np.atleast_1d(np.asarray(v, dtype=float))
         if v.ndim != 1:
             raise ProblemDefinitionError(
                 f"{b.name}.fun returned an array of shape {v.shape}; it must return a 1-D array."
@@ -182,7 +185,7 @@ class Evaluator:
         return v
 
     # -- objective ---------------------------------------------------------------------------
-    def _eval_fun(self, x: np.ndarray) -> None:
+    def _eval_fun(self, x: np.ndarray, key: bytes) -> None:
         p = self.problem
         out = self._user("fun", p.fun, x, *p.args)
         self.nfev += 1
@@ -194,19 +197,24 @@ class Evaluator:
                     "jac=True means fun returns (f, grad); it returned something else."
                 ) from None
             self._g = self._check_grad(g, "fun (gradient part)")
-            self._gx = x
+            self._gx = key
             self.njev += 1
         else:
             f = out
-        try:
-            self._f = float(np.asarray(f).item())
-        except (TypeError, ValueError):
-            raise ProblemDefinitionError(
-                f"fun must return a scalar; it returned shape {np.shape(f)}."
-            ) from None
-        self._fx = x
+        if isinstance(f, float):  # also numpy's float64
+            self._f = float(f)
+        else:
+            try:
+                self._f = float(np.asarray(f).item())
+            except (TypeError, ValueError):
+                raise ProblemDefinitionError(
+                    f"fun must return a scalar; it returned shape {np.shape(f)}."
+                ) from None
+        self._fx = key
 
     def _check_grad(self, g: Any, which: str) -> np.ndarray:
+        if type(g) is np.ndarray and g.shape == (self.n,) and g.dtype == np.float64:
+            return g.copy()  # user functions may hand out a buffer they reuse
         g = np.asarray(g, dtype=float).reshape(-1) if np.size(g) == self.n else np.asarray(g)
         if g.shape != (self.n,):
             raise ProblemDefinitionError(
@@ -216,17 +224,19 @@ class Evaluator:
 
     def f(self, x: np.ndarray) -> float:
         """Objective value (cached at the last point)."""
-        if not _same(x, self._fx):
-            self._eval_fun(x)
+        key = _key(x)
+        if key != self._fx:
+            self._eval_fun(x, key)
         return self._f
 
     def grad(self, x: np.ndarray) -> np.ndarray:
         """Objective gradient, shape (n,)."""
-        if _same(x, self._gx):
+        key = _key(x)
+        if key == self._gx:
             return self._g  # type: ignore[return-value]
         p = self.problem
         if p.jac is True:
-            self._eval_fun(x)
+            self._eval_fun(x, key)
         elif callable(p.jac):
             self._g = self._check_grad(self._user("jac", p.jac, x, *p.args), "jac")
             self.njev += 1
@@ -238,13 +248,14 @@ class Evaluator:
                 return np.array([float(np.asarray(self._user("fun", p.fun, z, *p.args)).item())])
 
             self._g = fd_jacobian(fvec, x, np.array([f0]), p.jac, self.lb, self.ub, self.rel_step)[0]
-        self._gx = x
+        self._gx = key
         return self._g  # type: ignore[return-value]
 
     # -- constraints -------------------------------------------------------------------------
     def cons(self, x: np.ndarray) -> np.ndarray:
         """Stacked constraint values, shape (m,)."""
-        if _same(x, self._cx):
+        key = _key(x)
+        if key == self._cx:
             return self._c
         if self.m:
             vals = [self._call_block(b, x) for b in self.problem.blocks]
@@ -254,14 +265,16 @@ class Evaluator:
                         f"{b.name}.fun returned {v.size} values here but {s} at x0; the number "
                         "of constraints must not change."
                     )
-            self._c = np.concatenate(vals)
+            # (a copy: user functions may hand out a buffer they reuse)
+            self._c = vals[0].copy() if len(vals) == 1 else np.concatenate(vals)
         self.ncev += 1
-        self._cx = x
+        self._cx = key
         return self._c
 
     def cjac(self, x: np.ndarray) -> np.ndarray:
         """Stacked constraint Jacobian, shape (m, n)."""
-        if _same(x, self._Jx):
+        key = _key(x)
+        if key == self._Jx:
             return self._J
         J = np.empty((self.m, self.n))
         c = self.cons(x)
@@ -290,7 +303,7 @@ class Evaluator:
 
                 J[sl] = fd_jacobian(cvec, x, c[sl], b.jac, self.lb, self.ub, self.rel_step)
         self._J = J
-        self._Jx = x
+        self._Jx = key
         return J
 
     # -- Hessian of the Lagrangian -----------------------------------------------------------

@@ -12,6 +12,7 @@
 from __future__ import annotations
 
 import abc
+import math
 from typing import Literal
 
 import numpy as np
@@ -104,11 +105,7 @@ class HessianApproximation(abc.ABC):
             if yy > 0:
                 self.B = (yy / sy) * np.eye(s.size)
         self._first = False
-        B_old = self.B
         what = self._update(s, y)
-        if what != "skipped" and not np.isfinite(self.B).all():
-            self.B = B_old  # overflow on a tiny step
-            what = "skipped"
         if what == "skipped":
             self.n_skipped += 1
         else:
@@ -155,9 +152,13 @@ class BFGS(HessianApproximation):
             what = "damped"
         if sy <= TINY:
             return "skipped"
-        Bs_n = Bs / np.sqrt(sBs)
-        y_n = y / np.sqrt(sy)
-        self.B = B - np.multiply.outer(Bs_n, Bs_n) + np.multiply.outer(y_n, y_n)
+        Bs_n = Bs / math.sqrt(sBs)
+        y_n = y / math.sqrt(sy)
+        if not math.isfinite(float(Bs_n @ Bs_n) + float(y_n @ y_n)):
+            return "skipped"  # overflow on a tiny step
+        # in place (B is owned: initialize() and reset() make fresh arrays)
+        B -= np.multiply.outer(Bs_n, Bs_n)
+        B += np.multiply.outer(y_n, y_n)
         return what
 
 
@@ -178,6 +179,8 @@ class SR1(HessianApproximation):
         rs = float(r @ s)
         if not np.isfinite(rs) or abs(rs) < self.skip * np.linalg.norm(s) * np.linalg.norm(r) or rs == 0:
             return "skipped"
+        if not math.isfinite(float(r @ r) / rs):
+            return "skipped"  # overflow on a tiny step
         self.B = self.B + np.outer(r, r) / rs
         return "updated"
 

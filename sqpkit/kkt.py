@@ -12,47 +12,55 @@ def scaled_violation(
 ) -> tuple[float, float]:
     """(max violation, max violation relative to ``max(1, |bound|)``) of rows and bounds."""
     k = KKT(cl, cu, lb, ub)
-    v = np.concatenate((c, x))
-    return k.violation(v - k.lo, k.up - v)
+    v = np.concatenate((x, c))
+    return k.violation(k.lo - v, k.up - v)
 
 
 class KKT:
     """KKT residuals for fixed bounds ``cl <= c(x) <= cu``, ``lb <= x <= ub``.
 
-    Rows and bounds are stacked once, so that each evaluation is a handful of vector operations
+    Bounds and rows are stacked once (``v = [x; c]``, ``lo = [lb; cl]``, ``up = [ub; cu]``,
+    the order of the QP's bounds), so that each evaluation is a handful of vector operations
     (it runs every SQP iteration).
     """
 
     def __init__(self, cl: np.ndarray, cu: np.ndarray, lb: np.ndarray, ub: np.ndarray):
         self.m = cl.size
-        self.lo = np.concatenate((cl, lb))
-        self.up = np.concatenate((cu, ub))
+        self.lo = np.concatenate((lb, cl))
+        self.up = np.concatenate((ub, cu))
         self.lo_scale = np.where(np.isfinite(self.lo), np.maximum(1.0, np.abs(self.lo)), 1.0)
         self.up_scale = np.where(np.isfinite(self.up), np.maximum(1.0, np.abs(self.up)), 1.0)
 
-    def violation(self, s_lo: np.ndarray, s_up: np.ndarray) -> tuple[float, float]:
-        worst = -min(s_lo.min(), s_up.min(), 0.0)
+    def violation(self, dlo: np.ndarray, dup: np.ndarray) -> tuple[float, float]:
+        """(max violation, max relative violation) from ``dlo = lo - v`` and ``dup = up - v``."""
+        worst = max(float(dlo.max()), -float(dup.min()), 0.0)
         if worst == 0.0:
             return 0.0, 0.0
-        rel = -min((s_lo / self.lo_scale).min(), (s_up / self.up_scale).min(), 0.0)
-        return float(worst), float(rel)
+        rel = max(float((dlo / self.lo_scale).max()), -float((dup / self.up_scale).min()), 0.0)
+        return worst, rel
 
     def __call__(self, g: np.ndarray, J: np.ndarray, c: np.ndarray, x: np.ndarray,
                  lam: np.ndarray, z: np.ndarray) -> dict[str, float]:
+        v = np.concatenate((x, c)) if self.m else x
+        return self.at(g, J, lam, z, self.lo - v, self.up - v)
+
+    def at(self, g: np.ndarray, J: np.ndarray, lam: np.ndarray, z: np.ndarray,
+           dlo: np.ndarray, dup: np.ndarray) -> dict[str, float]:
+        """The residuals from the step bounds ``dlo = lo - v``, ``dup = up - v`` at ``v = [x; c]``
+        (the bounds of the SQP's QP, which the solver forms anyway)."""
         r = g - z
         if self.m:
             r -= J.T @ lam
-            v = np.concatenate((c, x))
-            mult = np.concatenate((lam, z))
+            mult = np.concatenate((z, lam))
         else:
-            v, mult = x, z
-        s_lo = v - self.lo
-        s_up = self.up - v
-        slack = np.abs(np.where(mult > 0, s_lo, s_up))
-        slack[slack == np.inf] = 1.0
-        comp = float((np.abs(mult) * slack).max())
+            mult = z
+        # |multiplier| * slack on the side it acts on; on an absent side (a sign error) the
+        # multiplier counts whole
+        slack = np.where(mult > 0.0, dlo, dup)
+        slack[np.isinf(slack)] = 1.0
+        comp = float(np.abs(mult * slack).max())
         stat = float(np.abs(r).max())
-        feas, feas_rel = self.violation(s_lo, s_up)
+        feas, feas_rel = self.violation(dlo, dup)
         scale = max(1.0, float(np.abs(g).max()))
         return {
             "stationarity": stat,

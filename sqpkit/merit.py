@@ -10,6 +10,8 @@ of the run.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 __all__ = ["l1_violation", "L1Merit"]
@@ -24,7 +26,7 @@ def l1_violation(c: np.ndarray, cl: np.ndarray, cu: np.ndarray) -> float:
     """``sum_i max(0, cl_i - c_i, c_i - cu_i)``."""
     if c.size == 0:
         return 0.0
-    return float(np.sum(np.maximum(np.maximum(cl - c, c - cu), 0.0)))
+    return float(np.maximum(np.maximum(cl - c, c - cu), 0.0).sum())
 
 
 class L1Merit:
@@ -43,30 +45,30 @@ class L1Merit:
     def value(self, f: float, v: float) -> float:
         """``f + mu * v``; ``inf`` when either is not finite."""
         val = f + self.mu * v
-        return val if np.isfinite(val) else np.inf
+        return val if math.isfinite(val) else np.inf
 
     def update(
         self,
-        g: np.ndarray,
-        d: np.ndarray,
-        B: np.ndarray,
+        gd: float,
+        dBd: float,
         v: float,
         lin_v: float,
-        lam: np.ndarray,
+        lam_max: float,
         cap: float | None = None,
     ) -> float:
-        """Set ``mu`` so that ``d`` is a descent direction of the merit function.
+        """Set ``mu`` so that the step ``d`` is a descent direction of the merit function.
 
-        ``mu`` must exceed the largest multiplier (exactness of the l1 penalty, N&W Theorem 17.3)
-        and satisfy N&W eq. (18.36) with the predicted violation decrease ``v - lin_v``; ``cap``
+        ``gd = g^T d``, ``dBd = d^T B d``, ``v`` and ``lin_v`` the l1 violation now and of the
+        linearised constraints after the step, ``lam_max`` the largest QP multiplier in absolute
+        value. ``mu`` must exceed ``lam_max`` (exactness of the l1 penalty, N&W Theorem 17.3) and
+        satisfy N&W eq. (18.36) with the predicted violation decrease ``v - lin_v``; ``cap``
         bounds the requirement (elastic steps, whose multipliers are bounded by their weight).
         """
-        need = float(np.abs(lam).max()) if lam.size else 0.0
+        need = lam_max
         dv = v - lin_v
         if dv > 0.0:
-            dBd = float(d @ B @ d)
             sigma = 1.0 if dBd > 0.0 else 0.0
-            need = max(need, (float(g @ d) + 0.5 * sigma * dBd) / ((1.0 - PENALTY_RHO) * dv))
+            need = max(need, (gd + 0.5 * sigma * dBd) / ((1.0 - PENALTY_RHO) * dv))
         if self.mu < need:
             self.mu = PENALTY_MARGIN * need
         else:  # Powell's rule: relax towards what is needed now
@@ -76,7 +78,8 @@ class L1Merit:
             self.mu = min(self.mu, cap)
         return self.mu
 
-    def directional_derivative(self, g: np.ndarray, d: np.ndarray, v: float, lin_v: float) -> float:
-        """Directional derivative of the merit along ``d`` (N&W eq. 18.29; ``lin_v`` is the
-        l1 violation of the linearised constraints after the step, 0 for a consistent QP)."""
-        return float(g @ d) - self.mu * (v - lin_v)
+    def directional_derivative(self, gd: float, v: float, lin_v: float) -> float:
+        """Directional derivative of the merit along ``d`` (N&W eq. 18.29; ``gd = g^T d``,
+        ``lin_v`` is the l1 violation of the linearised constraints after the step, 0 for a
+        consistent QP)."""
+        return gd - self.mu * (v - lin_v)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import copy
 import inspect
+import math
 import numbers
 import time
 import warnings
@@ -266,6 +267,34 @@ def _callback_style(cb: Callable[..., Any]) -> str:
     return "x"
 
 
+class _MeritFunction:
+    """``phi(x) = f(x) + mu ||violation(x)||_1`` (``inf`` where not finite), remembering the
+    violation at the last point it was called at (the accepted trial point, next iterate)."""
+
+    __slots__ = ("ev", "merit", "_x", "_v")
+
+    def __init__(self, ev: Evaluator, merit: L1Merit):
+        self.ev, self.merit = ev, merit
+        self._x: np.ndarray | None = None
+        self._v = 0.0
+
+    def __call__(self, x: np.ndarray) -> float:
+        ev = self.ev
+        f = ev.f(x)
+        if not math.isfinite(f):
+            return np.inf
+        # non-finite constraint values make the violation, and so the merit, non-finite
+        v = l1_violation(ev.cons(x), ev.cl, ev.cu)
+        self._x, self._v = x, v
+        return self.merit.value(f, v)
+
+    def violation_at(self, x: np.ndarray) -> float:
+        """l1 violation at ``x`` (the solver never modifies its points in place)."""
+        if x is self._x:
+            return self._v
+        return l1_violation(self.ev.cons(x), self.ev.cl, self.ev.cu)
+
+
 class _Run:
     """State of one solve (kept out of the SQP object so that solver objects are reusable)."""
 
@@ -302,19 +331,8 @@ class _Run:
     def _eval_all(self, x: np.ndarray) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
         return self.ev.f(x), self.ev.grad(x), self.ev.cons(x), self.ev.cjac(x)
 
-    def _merit_at(self, merit: L1Merit) -> Callable[[np.ndarray], float]:
-        ev = self.ev
-
-        def phi(x: np.ndarray) -> float:
-            f = ev.f(x)
-            if not np.isfinite(f):
-                return np.inf
-            c = ev.cons(x)
-            if not np.isfinite(c).all():
-                return np.inf
-            return merit.value(f, l1_violation(c, ev.cl, ev.cu))
-
-        return phi
+    def _merit_at(self, merit: L1Merit) -> _MeritFunction:
+        return _MeritFunction(self.ev, merit)
 
     def _refined(self, g, J, c, x, lam, z, k):
         """Multipliers re-estimated on the active set, kept if they verify KKT better."""
@@ -358,6 +376,7 @@ class _Run:
         opt, ev, problem = self.opt, self.ev, self.problem
         n, m = problem.n, ev.m
         lb, ub, cl, cu = problem.lb, problem.ub, ev.cl, ev.cu
+        LO, UP = self.kkt.lo, self.kkt.up  # stacked [lb; cl], [ub; cu]
         x = self.x
         f, g, c, J = self._eval_all(x)
         for name, val in (("fun", f), ("the gradient", g), ("the constraints", c),
@@ -410,7 +429,9 @@ class _Run:
         short_steps = 0
         inconsistent = False
         while True:
-            k = kkt_now()
+            xc = np.concatenate((x, c)) if m else x
+            qlo, qup = LO - xc, UP - xc  # bounds of [d; J d]: [lb - x; cl - c], [ub - x; cu - c]
+            k = self.kkt.at(g, J, lam, z, qlo, qup)
             record_best(k)
             if stepped is not None and self._report(nit, f, k, stepped, merit.mu, history):
                 status = Status.CALLBACK_STOP
@@ -438,11 +459,12 @@ class _Run:
                 B = convexify(H)
             else:
                 B = self.hess.qp_matrix()
-            v = l1_violation(c, cl, cu)
+            v = phi.violation_at(x)  # (known from the line search for an accepted point)
+            dl, du = qlo[:n], qup[:n]
             rho = min(max(rho, merit.mu), ELASTIC_WEIGHT_MAX)
             warm_qp = (d_prev, lam, z) if d_prev is not None else (np.zeros(n), lam, z)
             # after an inconsistent linearisation, do not ask every fallback for the plain QP
-            sub = self.sqp._qp.solve(B, g, J, c, cl, cu, lb - x, ub - x, rho, warm_qp,
+            sub = self.sqp._qp.solve(B, g, J, qlo, qup, rho, warm_qp,
                                      fallback_plain=not inconsistent)
             nqp += 1
             qp_time += sub.time
@@ -451,12 +473,12 @@ class _Run:
                 qp_attempts = sub.attempts
                 break
             lam_trigger = ELASTIC_TRIGGER * k["scale"]
-            if not sub.elastic and m and float(np.abs(sub.lam).max()) > lam_trigger:
+            lam_max = float(np.abs(sub.lam).max()) if m else 0.0
+            if not sub.elastic and lam_max > lam_trigger:
                 # multipliers this large mean the linearisation is nearly inconsistent (typical
                 # of an infeasible problem): take the elastic step, which bounds them by rho
                 rho = max(rho, lam_trigger)
-                sub_el = self.sqp._qp.solve(B, g, J, c, cl, cu, lb - x, ub - x, rho, warm_qp,
-                                            elastic=True)
+                sub_el = self.sqp._qp.solve(B, g, J, qlo, qup, rho, warm_qp, elastic=True)
                 nqp += 1
                 qp_time += sub_el.time
                 if sub_el.ok:
@@ -465,8 +487,7 @@ class _Run:
             while sub.elastic and sub.lin_violation > 0.0 and v > 0.0 and \
                     v - sub.lin_violation < 0.1 * v and rho < ELASTIC_WEIGHT_MAX:
                 rho = min(rho * ELASTIC_WEIGHT_GROWTH, ELASTIC_WEIGHT_MAX)
-                sub2 = self.sqp._qp.solve(B, g, J, c, cl, cu, lb - x, ub - x, rho, warm_qp,
-                                          elastic=True)
+                sub2 = self.sqp._qp.solve(B, g, J, qlo, qup, rho, warm_qp, elastic=True)
                 nqp += 1
                 qp_time += sub2.time
                 if not sub2.ok:
@@ -475,7 +496,7 @@ class _Run:
             inconsistent = sub.elastic and sub.lin_violation > 0.0
             last_backend = sub.backend
             served[sub.backend] += 1
-            d = np.clip(sub.d, lb - x, ub - x)
+            d = np.minimum(np.maximum(sub.d, dl), du)
             lin_v = sub.lin_violation
             if sub.elastic and v > 0 and (v - lin_v) <= 1e-10 * max(1.0, v) \
                     and rho >= ELASTIC_WEIGHT_MAX:
@@ -484,9 +505,13 @@ class _Run:
                     break
             if sub.elastic:  # the elastic multipliers are bounded by rho: so is the penalty
                 merit.mu = min(max(merit.mu, rho), PENALTY_FACTOR_ELASTIC * rho)
-            merit.update(g, d, B, v, lin_v, sub.lam, cap=PENALTY_FACTOR_ELASTIC * rho
+            if sub.elastic:
+                lam_max = float(np.abs(sub.lam).max())
+            gd = float(g @ d)
+            dBd = float(d @ B @ d) if v > lin_v else 0.0  # (only the violation rule needs it)
+            merit.update(gd, dBd, v, lin_v, lam_max, cap=PENALTY_FACTOR_ELASTIC * rho
                          if sub.elastic else None)
-            dphi = merit.directional_derivative(g, d, v, lin_v)
+            dphi = merit.directional_derivative(gd, v, lin_v)
             step_norm = float(np.abs(d).max())
 
             # -- negligible step: the QP multipliers decide ------------------------------------
@@ -512,16 +537,18 @@ class _Run:
                 c_trial = ev.cons(x + d)
                 if not np.all(np.isfinite(c_trial)):
                     return None
-                s2 = self.sqp._qp.solve(B, g, J, c_trial - J @ d, cl, cu, lb - x, ub - x, rho,
+                c_soc = c_trial - J @ d  # rows re-linearised at x + d
+                s2 = self.sqp._qp.solve(B, g, J, np.concatenate((dl, cl - c_soc)),
+                                        np.concatenate((du, cu - c_soc)), rho,
                                         (d, sub.lam, sub.z))
                 nqp += 1
                 qp_time += s2.time
                 if not s2.ok or s2.elastic:
                     return None
-                return np.clip(s2.d, lb - x, ub - x)
+                return np.minimum(np.maximum(s2.d, dl), du)
 
             ls = armijo_backtracking(phi, x, d, phi0, dphi, opt.min_alpha, opt.armijo,
-                                     soc if m else None, clip=lambda y: np.clip(y, lb, ub))
+                                     soc if m else None, clip=lambda y: np.minimum(np.maximum(y, lb), ub))
             if not ls.ok and self.hess is not None and not just_reset \
                     and ls.nonfinite < ls.trials:
                 self.hess.reset()  # a poor quasi-Newton matrix is the usual cause: restart it
@@ -568,19 +595,20 @@ class _Run:
                 nit += 1
                 break
             lam, z = sub.lam, sub.z
+            d_prev = x_new - x
             if self.hess is not None:
                 # change of the Lagrangian gradient at the new multipliers (one product)
                 y = g_new - g - (J_new - J).T @ lam if m else g_new - g
-                self.hess.update(x_new - x, y)
-            d_prev = x_new - x
+                self.hess.update(d_prev, y)
             x, f, g, c, J = x_new, f_new, g_new, c_new, J_new
             nit += 1
             stepped = (sub, ls, step_norm)
 
         # -- result ------------------------------------------------------------------------------
-        if status in BUDGET_EXITS and best is not None and not np.array_equal(best[1], x):
+        if status in BUDGET_EXITS and best is not None and best[1] is not x:
             _, x, f, g, c, J, lam, z = best
-        k = self.kkt(g, J, c, x, lam, z)
+            k = self.kkt(g, J, c, x, lam, z)
+        # (otherwise k is the KKT measure of the final x, lam, z: every exit above keeps it so)
         if status is Status.SUCCESS and not converged(k):  # defensive: never claim falsely
             status = Status.SMALL_STEP
         total = time.perf_counter() - self.t0

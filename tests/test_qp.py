@@ -84,7 +84,7 @@ def test_wrong_answer_falls_back_to_next_backend():
 
     solver = QPSubproblemSolver(Broken(), fallback=["clarabel"])
     qp = _qp()[0]
-    res = solver.solve(qp.P, qp.q, qp.C, np.zeros(qp.m), qp.l, qp.u, qp.lb, qp.ub, rho=100.0)
+    res = solver.solve(qp.P, qp.q, qp.C, qp.lo, qp.up, rho=100.0)
     assert res.ok and res.backend == "clarabel"
     assert res.attempts[0].startswith("broken: answer failed the check")
 
@@ -98,6 +98,6 @@ def test_inconsistent_linearisation_uses_elastic_mode():
     l = np.array([1.0, -np.inf])
     u = np.array([np.inf, -1.0])
     solver = QPSubproblemSolver("daqp", fallback=None)
-    res = solver.solve(P, q, C, np.zeros(2), l, u, np.full(n, -np.inf), np.full(n, np.inf), 1e3)
+    res = solver.solve(P, q, C, np.r_[np.full(n, -np.inf), l], np.r_[np.full(n, np.inf), u], 1e3)
     assert res.ok and res.elastic
     assert res.lin_violation == pytest.approx(2.0, rel=1e-6)

@@ -13,25 +13,42 @@ Each backend module converts from its native form and convention at its boundary
 from __future__ import annotations
 
 import abc
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-__all__ = ["QPData", "QPAnswer", "QPBackend", "check_answer"]
+__all__ = ["QPData", "QPAnswer", "QPBackend", "acceptable", "check_answer"]
 
 
-@dataclass
+@dataclass(init=False)
 class QPData:
-    """A convex QP in sqpkit's two-sided form. Dense arrays; +-inf for absent bounds."""
+    """A convex QP in sqpkit's two-sided form. Dense arrays; +-inf for absent bounds.
+
+    The bounds are kept stacked, simple bounds first: ``lo = [lb; l]``, ``up = [ub; u]`` (the
+    order DAQP takes natively); ``lb, ub, l, u`` are views into them.
+    """
 
     P: np.ndarray
     q: np.ndarray
     C: np.ndarray
-    l: np.ndarray  # noqa: E741
-    u: np.ndarray
-    lb: np.ndarray
-    ub: np.ndarray
+    lo: np.ndarray
+    up: np.ndarray
+
+    def __init__(self, P: np.ndarray, q: np.ndarray, C: np.ndarray, l: np.ndarray,  # noqa: E741
+                 u: np.ndarray, lb: np.ndarray, ub: np.ndarray):
+        self.P, self.q, self.C = P, q, C
+        self.lo = np.concatenate((lb, l))
+        self.up = np.concatenate((ub, u))
+
+    @classmethod
+    def stacked(cls, P: np.ndarray, q: np.ndarray, C: np.ndarray, lo: np.ndarray,
+                up: np.ndarray) -> QPData:
+        """From stacked bounds ``lo = [lb; l]``, ``up = [ub; u]`` (not copied)."""
+        qp = cls.__new__(cls)
+        qp.P, qp.q, qp.C, qp.lo, qp.up = P, q, C, lo, up
+        return qp
 
     @property
     def n(self) -> int:
@@ -39,7 +56,23 @@ class QPData:
 
     @property
     def m(self) -> int:
-        return self.l.size
+        return self.lo.size - self.q.size
+
+    @property
+    def lb(self) -> np.ndarray:
+        return self.lo[:self.q.size]
+
+    @property
+    def ub(self) -> np.ndarray:
+        return self.up[:self.q.size]
+
+    @property
+    def l(self) -> np.ndarray:  # noqa: E743
+        return self.lo[self.q.size:]
+
+    @property
+    def u(self) -> np.ndarray:
+        return self.up[self.q.size:]
 
 
 @dataclass
@@ -86,54 +119,58 @@ class QPBackend(abc.ABC):
         return f"{type(self).__name__}({self.name!r})"
 
 
-def side_residuals(
-    mult: np.ndarray, val: np.ndarray, lo: np.ndarray, up: np.ndarray
-) -> tuple[float, float]:
-    """(primal violation, complementarity) of ``lo <= val <= up`` with signed multipliers.
-
-    A positive multiplier acts on the lower side, a negative one on the upper side; the
-    complementarity is ``max |mult_i| * slack_i`` on that side, and a multiplier acting on an
-    infinite side (a sign error) counts as ``|mult_i|``.
-    """
-    if mult.size == 0:
-        return 0.0, 0.0
-    s_lo = val - lo
-    s_up = up - val
-    prim = -min(s_lo.min(), s_up.min(), 0.0)
-    slack = np.abs(np.where(mult > 0, s_lo, s_up))
-    slack[slack == np.inf] = 1.0
-    return float(prim), float((np.abs(mult) * slack).max())
-
-
 def check_answer(qp: QPData, ans: QPAnswer) -> QPAnswer:
     """Fill in the residuals of ``ans`` from the QP data; mark non-finite answers not found.
 
-    Missing multipliers are taken as zero (which then shows in the dual residual). Also sets
-    ``ans.extras['dual_scale']``: the largest term the dual residual balances.
+    Primal residual: the largest bound violation; dual residual: ``||P x + q - C^T lam - z||``;
+    complementarity: the largest ``|multiplier| * slack`` on the side the multiplier acts on (a
+    positive one on the lower side, a negative one on the upper side; one acting on an infinite
+    side, a sign error, counts as ``|multiplier|``); all in the max-norm. Missing multipliers
+    are taken as zero (which then shows in the dual residual).
     """
     n, m = qp.n, qp.m
     x = ans.x
-    if not ans.found or x is None or x.shape != (n,) or not np.isfinite(x).all():
+    if not ans.found or x is None or x.shape != (n,):
         ans.found = False
         return ans
     lam = ans.lam if ans.lam is not None and ans.lam.shape == (m,) else np.zeros(m)
     z = ans.z if ans.z is not None and ans.z.shape == (n,) else np.zeros(n)
     ans.lam, ans.z = lam, z
-    Px = qp.P @ x
-    r = Px + qp.q - z
-    scale = max(np.abs(qp.q).max(), np.abs(Px).max(), np.abs(z).max())
-    if m:
-        CTl = qp.C.T @ lam
-        r -= CTl
-        scale = max(scale, np.abs(CTl).max())
-        prim, comp = side_residuals(np.concatenate((lam, z)), np.concatenate((qp.C @ x, x)),
-                                    np.concatenate((qp.l, qp.lb)), np.concatenate((qp.u, qp.ub)))
-    else:
-        prim, comp = side_residuals(z, x, qp.lb, qp.ub)
-    dual = np.abs(r).max()
-    if not (np.isfinite(dual) and np.isfinite(comp)):
+    r = qp.P @ x
+    r += qp.q
+    r -= z
+    r -= qp.C.T @ lam
+    dual = float(np.abs(r).max())
+    vals = np.concatenate((x, qp.C @ x))
+    mult = np.concatenate((z, lam))
+    s_lo = vals - qp.lo
+    s_up = qp.up - vals
+    prim = -min(float(s_lo.min()), float(s_up.min()), 0.0)
+    slack = np.where(mult > 0.0, s_lo, s_up)
+    slack[np.isinf(slack)] = 1.0
+    comp = float(np.abs(mult * slack).max())
+    if not (math.isfinite(dual) and math.isfinite(comp) and math.isfinite(prim)):
         ans.found = False
         return ans
-    ans.primal_residual, ans.complementarity, ans.dual_residual = prim, comp, float(dual)
-    ans.extras["dual_scale"] = float(scale)
+    ans.primal_residual, ans.complementarity, ans.dual_residual = prim, comp, dual
     return ans
+
+
+def acceptable(qp: QPData, ans: QPAnswer, tol: float) -> bool:
+    """Whether ``ans`` solves ``qp`` to the relative tolerance ``tol`` (checked from the data).
+
+    Each residual of :func:`check_answer` is compared with ``tol`` times the size of what it
+    balances: the primal one with ``1 + ||x||``, the dual one with ``1 +`` the largest of
+    ``|q|, |P x|, |C^T lam|, |z|``, the complementarity with ``(1 + ||x||)(1 + ||mult||)``.
+    """
+    check_answer(qp, ans)
+    if not ans.found:
+        return False
+    prim, dual, comp = ans.primal_residual, ans.dual_residual, ans.complementarity
+    if prim <= tol and dual <= tol and comp <= tol:  # every scale is >= 1
+        return True
+    x, lam, z = ans.x, ans.lam, ans.z
+    xs = 1.0 + float(np.abs(x).max())
+    ms = 1.0 + max(float(np.abs(z).max()), float(np.abs(lam).max(initial=0.0)))
+    ds = 1.0 + float(np.abs(np.concatenate((qp.q, qp.P @ x, qp.C.T @ lam, z))).max())
+    return prim <= tol * xs and dual <= tol * ds and comp <= tol * ms * xs

@@ -35,13 +35,14 @@ class DaqpBackend(QPBackend):
 
     def solve(self, qp: QPData, x0=None, lam0=None, z0=None) -> QPAnswer:  # type: ignore[override]
         n, m = qp.n, qp.m
-        bu = np.minimum(np.concatenate([qp.ub, qp.u]), DAQP_INF)
-        bl = np.maximum(np.concatenate([qp.lb, qp.l]), -DAQP_INF)
+        bu = np.minimum(qp.up, DAQP_INF)  # stacked bounds first: DAQP's own order
+        bl = np.maximum(qp.lo, -DAQP_INF)
         sense = np.zeros(n + m, dtype=np.intc)  # C int; np.intc is far cheaper than ctypes' c_int
-        sense[n:][qp.l == qp.u] = SENSE_EQUALITY
-        kwargs = dict(self.options)
+        if m:
+            sense[n:][qp.lo[n:] == qp.up[n:]] = SENSE_EQUALITY
+        kwargs = self.options
         if lam0 is not None and z0 is not None and lam0.shape == (m,) and z0.shape == (n,):
-            kwargs["dual_start"] = -np.concatenate([z0, lam0])
+            kwargs = {**kwargs, "dual_start": -np.concatenate((z0, lam0))}
         t0 = time.perf_counter()
         try:
             x, _, exitflag, info = daqp.solve(

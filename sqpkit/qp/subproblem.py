@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from .base import QPAnswer, QPBackend, QPData, check_answer
+from .base import QPAnswer, QPBackend, QPData, acceptable
 from .registry import FALLBACK_ORDER, available_backends, make_backend
 
 __all__ = ["QPSubproblemSolver", "SubproblemResult"]
@@ -86,28 +86,15 @@ class QPSubproblemSolver:
 
     def _acceptable(self, qp: QPData, ans: QPAnswer) -> bool:
         """Check the answer's residuals against the size of the terms they balance."""
-        check_answer(qp, ans)
-        if not ans.found:
-            return False
-        tol = self.check_tol
-        xs = 1.0 + float(np.abs(ans.x).max())
-        mults = 1.0 + max(float(np.abs(ans.lam).max()) if qp.m else 0.0, float(np.abs(ans.z).max()))
-        return (
-            ans.primal_residual <= tol * xs
-            and ans.dual_residual <= tol * (1.0 + ans.extras["dual_scale"])
-            and ans.complementarity <= tol * mults * xs
-        )
+        return acceptable(qp, ans, self.check_tol)
 
     def solve(
         self,
         B: np.ndarray,
         g: np.ndarray,
         J: np.ndarray,
-        c: np.ndarray,
-        cl: np.ndarray,
-        cu: np.ndarray,
-        dl: np.ndarray,
-        du: np.ndarray,
+        lo: np.ndarray,
+        up: np.ndarray,
         rho: float,
         warm: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
         elastic: bool = False,
@@ -115,10 +102,12 @@ class QPSubproblemSolver:
     ) -> SubproblemResult:
         """Solve the SQP subproblem; returns the first answer that passes the check.
 
-        With ``elastic=True`` only the elastic QP is solved; with ``fallback_plain=False`` only
-        the primary backend tries the plain QP before the elastic one.
+        ``lo, up`` are the stacked bounds of the step ``[d; J d]``: ``[lb - x; cl - c]`` and
+        ``[ub - x; cu - c]``. With ``elastic=True`` only the elastic QP is solved; with
+        ``fallback_plain=False`` only the primary backend tries the plain QP before the elastic
+        one.
         """
-        qp = QPData(P=B, q=g, C=J, l=cl - c, u=cu - c, lb=dl, ub=du)
+        qp = QPData.stacked(B, g, J, lo, up)
         res = SubproblemResult(ok=False)
         backends = [self.primary, *self.fallbacks]
         if not elastic:  # a backend failing on a consistent QP: the others may not
