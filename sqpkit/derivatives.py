@@ -131,7 +131,8 @@ class Evaluator:
             for bound, name, store in ((b.lo, "lb", los), (b.up, "ub", ups)):
                 arr = np.asarray(bound, dtype=float)
                 try:
-                    store.append(np.broadcast_to(arr, (v.size,)).astype(float))
+                    store.append(np.full(v.size, float(arr)) if arr.ndim == 0 else
+                                 np.broadcast_to(arr, (v.size,)).astype(float))
                 except ValueError:
                     raise ProblemDefinitionError(
                         f"{b.name}: {name} has shape {arr.shape} but the constraint returns "
@@ -146,21 +147,17 @@ class Evaluator:
         self.m = start
         self.cl = np.concatenate(los) if los else np.zeros(0)
         self.cu = np.concatenate(ups) if ups else np.zeros(0)
-        bad = np.flatnonzero((self.cl > self.cu) | (self.cl == np.inf) | (self.cu == -np.inf)
-                             | np.isnan(self.cl) | np.isnan(self.cu))
-        if bad.size:
-            i = int(bad[0])
+        # lb > ub, NaN (the comparison fails), or a bound at the wrong infinity
+        bad = ~(self.cl <= self.cu) | (self.cl == np.inf) | (self.cu == -np.inf)
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
             raise ProblemDefinitionError(
                 f"constraint bounds: lb={self.cl[i]}, ub={self.cu[i]} at stacked row {i} "
                 "(lb > ub, NaN, or a bound at the wrong infinity); fix the block's lb/ub."
             )
-        self.eq = self.cl == self.cu
         self._cx = _key(x0)
         self._c = np.concatenate(vals) if vals else np.zeros(0)
         self.ncev += 1
-        self.linear_rows = np.concatenate(
-            [np.full(s, b.linear is not None) for s, b in zip(sizes, problem.blocks)]
-        ) if sizes else np.zeros(0, bool)
 
     # -- raw calls with error wrapping ------------------------------------------------------
     def _user(self, which: str, fn: Callable[..., Any], x: np.ndarray, *args: Any) -> Any:

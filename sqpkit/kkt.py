@@ -28,15 +28,23 @@ class KKT:
         self.m = cl.size
         self.lo = np.concatenate((lb, cl))
         self.up = np.concatenate((ub, cu))
-        self.lo_scale = np.where(np.isfinite(self.lo), np.maximum(1.0, np.abs(self.lo)), 1.0)
-        self.up_scale = np.where(np.isfinite(self.up), np.maximum(1.0, np.abs(self.up)), 1.0)
+        self._scales: tuple[np.ndarray, np.ndarray] | None = None  # (made when first needed)
+
+    @property
+    def scales(self) -> tuple[np.ndarray, np.ndarray]:
+        """``max(1, |bound|)`` of the lower and upper bounds (1 where infinite)."""
+        if self._scales is None:
+            self._scales = tuple(  # type: ignore[assignment]
+                np.where(np.isfinite(b), np.maximum(1.0, np.abs(b)), 1.0) for b in (self.lo, self.up))
+        return self._scales  # type: ignore[return-value]
 
     def violation(self, dlo: np.ndarray, dup: np.ndarray) -> tuple[float, float]:
         """(max violation, max relative violation) from ``dlo = lo - v`` and ``dup = up - v``."""
         worst = max(float(dlo.max()), -float(dup.min()), 0.0)
         if worst == 0.0:
             return 0.0, 0.0
-        rel = max(float((dlo / self.lo_scale).max()), -float((dup / self.up_scale).min()), 0.0)
+        lo_scale, up_scale = self.scales
+        rel = max(float((dlo / lo_scale).max()), -float((dup / up_scale).min()), 0.0)
         return worst, rel
 
     def __call__(self, g: np.ndarray, J: np.ndarray, c: np.ndarray, x: np.ndarray,

@@ -307,7 +307,7 @@ class _Run:
         self.t0 = time.perf_counter()
         x = problem.check_x0(x0)
         lb, ub = problem.lb, problem.ub
-        if np.any(x < lb) or np.any(x > ub):
+        if (x < lb).any() or (x > ub).any():
             bad = np.flatnonzero((x < lb) | (x > ub))
             warnings.warn(
                 f"x0 is outside the bounds at indices {bad.tolist()[:10]}; it was moved inside.",
@@ -381,7 +381,7 @@ class _Run:
         f, g, c, J = self._eval_all(x)
         for name, val in (("fun", f), ("the gradient", g), ("the constraints", c),
                           ("the constraint Jacobian", J)):
-            if not np.all(np.isfinite(val)):
+            if not np.isfinite(val).all():
                 raise ProblemDefinitionError(
                     f"{name} is not finite at x0; start from a point where the problem is defined "
                     "(tighten `bounds` to the functions' domain)."
@@ -614,8 +614,8 @@ class _Run:
         total = time.perf_counter() - self.t0
         mults = [lam[sl].copy() for sl in ev.slices]
         jac, zb = g.copy(), z.copy()
-        fixed = problem.lb == problem.ub
-        if isinstance(problem.jac, str) and fixed.any():
+        fixed = problem.lb == problem.ub if isinstance(problem.jac, str) else None
+        if fixed is not None and fixed.any():
             # finite differences never leave the box, so a fixed variable's derivative is unknown
             jac[fixed] = np.nan
             zb[fixed] = np.nan

@@ -90,6 +90,9 @@ class QPAnswer:
     primal_residual: float = np.inf
     dual_residual: float = np.inf
     complementarity: float = np.inf
+    #: Optional: the multipliers stacked as ``[z; lam]`` when ``z`` and ``lam`` are views of it
+    #: (a backend that has them in that order, as DAQP does, saves the check a copy).
+    stacked: np.ndarray | None = None
 
 
 class QPBackend(abc.ABC):
@@ -142,7 +145,8 @@ def check_answer(qp: QPData, ans: QPAnswer) -> QPAnswer:
     r -= qp.C.T @ lam
     dual = float(np.abs(r).max())
     vals = np.concatenate((x, qp.C @ x))
-    mult = np.concatenate((z, lam))
+    st = ans.stacked
+    mult = st if st is not None and z.base is st and lam.base is st else np.concatenate((z, lam))
     s_lo = vals - qp.lo
     s_up = qp.up - vals
     prim = -min(float(s_lo.min()), float(s_up.min()), 0.0)

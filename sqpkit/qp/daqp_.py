@@ -32,14 +32,14 @@ class DaqpBackend(QPBackend):
 
     def __init__(self, options: dict[str, Any] | None = None):
         super().__init__(options)
+        self._sense_key: tuple | None = None
+        self._sense_cache = np.zeros(0, dtype=np.intc)
 
     def solve(self, qp: QPData, x0=None, lam0=None, z0=None) -> QPAnswer:  # type: ignore[override]
         n, m = qp.n, qp.m
         bu = np.minimum(qp.up, DAQP_INF)  # stacked bounds first: DAQP's own order
         bl = np.maximum(qp.lo, -DAQP_INF)
-        sense = np.zeros(n + m, dtype=np.intc)  # C int; np.intc is far cheaper than ctypes' c_int
-        if m:
-            sense[n:][qp.lo[n:] == qp.up[n:]] = SENSE_EQUALITY
+        sense = self._sense(qp)
         kwargs = self.options
         if lam0 is not None and z0 is not None and lam0.shape == (m,) and z0.shape == (n,):
             kwargs = {**kwargs, "dual_start": -np.concatenate((z0, lam0))}
@@ -57,5 +57,17 @@ class DaqpBackend(QPBackend):
             return QPAnswer(False, backend=self.name, solve_time=dt, extras={"exitflag": exitflag})
         lam_d = -np.asarray(info["lam"], dtype=float)
         return QPAnswer(True, x=np.asarray(x, dtype=float), lam=lam_d[n:], z=lam_d[:n],
-                        backend=self.name, solve_time=dt,
+                        backend=self.name, solve_time=dt, stacked=lam_d,
                         extras={"iterations": info.get("iterations")})
+
+    def _sense(self, qp: QPData) -> np.ndarray:
+        """DAQP's constraint types (equality rows where ``l == u``); the last one is reused
+        while the pattern stays the same (it does within an SQP solve)."""
+        n, m = qp.n, qp.m
+        eq = qp.lo[n:] == qp.up[n:]
+        key = (n, eq.tobytes())
+        if key != self._sense_key:
+            sense = np.zeros(n + m, dtype=np.intc)  # C int: far cheaper than ctypes' c_int
+            sense[n:][eq] = SENSE_EQUALITY
+            self._sense_key, self._sense_cache = key, sense
+        return self._sense_cache.copy()  # (DAQP may write the working set into it)
