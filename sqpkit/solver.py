@@ -71,7 +71,9 @@ class SQPOptions:
     max_iter : int
         Iteration budget per solve.
     max_time : float or None
-        Wall-clock budget per solve in [s]; the best point found is returned on expiry.
+        Wall-clock budget per solve in [s]: no iteration starts that would, at the mean length
+        of the iterations so far, end after it (the first always runs); the best point found is
+        returned (status MAX_TIME).
     ftol : float
         With ``stall_iter``: the run ends (status SMALL_STEP) when, in each of ``stall_iter``
         consecutive iterations, the merit function decreased by less than
@@ -428,6 +430,7 @@ class _Run:
         just_reset = False
         short_steps = 0
         inconsistent = False
+        t_loop = time.perf_counter()
         while True:
             xc = np.concatenate((x, c)) if m else x
             qlo, qup = LO - xc, UP - xc  # bounds of [d; J d]: [lb - x; cl - c], [ub - x; cu - c]
@@ -442,9 +445,12 @@ class _Run:
             if nit >= opt.max_iter:
                 status = Status.MAX_ITER
                 break
-            if opt.max_time is not None and time.perf_counter() - self.t0 >= opt.max_time:
-                status = Status.MAX_TIME
-                break
+            if opt.max_time is not None:
+                now = time.perf_counter()
+                per_iter = (now - t_loop) / nit if nit else 0.0
+                if now - self.t0 + per_iter >= opt.max_time:
+                    status = Status.MAX_TIME
+                    break
 
             # -- QP subproblem -----------------------------------------------------------------
             if self.hess is None:
