@@ -68,7 +68,7 @@ class Profile:
     hs_problems: Optional[tuple] = None
     dmpc_horizons: tuple = (5, 10, 20, 40)
     dmpc_steps: int = 60
-    scaled: tuple = ((10, 10), (20, 10), (40, 10), (5, 10), (5, 20), (5, 40), (5, 80))
+    scaled: tuple = ((10, 10), (20, 10), (50, 10), (5, 5), (5, 10), (5, 20), (5, 40), (5, 80))
     scaled_steps: int = 10
     closed_loop_duration: Optional[float] = None
     solvers: dict = field(default_factory=dict)
