@@ -11,6 +11,7 @@ where ``c`` stacks every constraint block the user gave (scipy dicts, ``LinearCo
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
@@ -265,14 +266,17 @@ class Problem:
     def check_x0(self, x0: Any) -> np.ndarray:
         """Validate x0's shape and finiteness; returns a float copy (not yet projected)."""
         try:
-            x = np.array(x0, dtype=float).reshape(-1) if np.ndim(x0) <= 1 else None
+            if type(x0) is np.ndarray and x0.shape == (self.n,) and x0.dtype == np.float64:
+                x = x0.copy()  # the common case, fast
+            else:
+                x = np.array(x0, dtype=float).reshape(-1) if np.ndim(x0) <= 1 else None
         except (TypeError, ValueError):
             raise ProblemDefinitionError(f"x0 must be a 1-D array of {self.n} floats.") from None
         if x is None or x.shape != (self.n,):
             raise ProblemDefinitionError(
                 f"x0 has shape {np.shape(x0)}; expected ({self.n},) to match n={self.n}."
             )
-        if not np.isfinite(x).all():
+        if not (math.isfinite(float(x.sum())) or np.isfinite(x).all()):
             raise ProblemDefinitionError(
                 f"x0 has non-finite entries at indices {np.flatnonzero(~np.isfinite(x)).tolist()}; "
                 "give a finite starting point."

@@ -250,6 +250,15 @@ class SQP:
         return _Run(self, problem, x0, warm_start, callback).run()
 
 
+def _all_finite(f: float, *arrays: np.ndarray) -> bool:
+    """Whether ``f`` and every entry of ``arrays`` are finite (one sum per array: a NaN or an
+    infinity anywhere makes the total non-finite; a sum that overflows is checked entry-wise)."""
+    total = f + sum(float(a.sum()) for a in arrays)
+    if math.isfinite(total):
+        return True
+    return math.isfinite(f) and all(bool(np.isfinite(a).all()) for a in arrays)
+
+
 def _callback_style(cb: Callable[..., Any]) -> str:
     """'result' for ``callback(intermediate_result)``, 'x' for ``callback(xk)`` (scipy's rule)."""
     if not callable(cb):
@@ -381,13 +390,14 @@ class _Run:
         LO, UP = self.kkt.lo, self.kkt.up  # stacked [lb; cl], [ub; cu]
         x = self.x
         f, g, c, J = self._eval_all(x)
-        for name, val in (("fun", f), ("the gradient", g), ("the constraints", c),
-                          ("the constraint Jacobian", J)):
-            if not np.isfinite(val).all():
-                raise ProblemDefinitionError(
-                    f"{name} is not finite at x0; start from a point where the problem is defined "
-                    "(tighten `bounds` to the functions' domain)."
-                )
+        if not _all_finite(f, g, c, J):
+            for name, val in (("fun", f), ("the gradient", g), ("the constraints", c),
+                              ("the constraint Jacobian", J)):
+                if not np.isfinite(val).all():
+                    raise ProblemDefinitionError(
+                        f"{name} is not finite at x0; start from a point where the problem is "
+                        "defined (tighten `bounds` to the functions' domain)."
+                    )
         warm = self.warm
         lam = warm.lam.copy() if warm is not None and warm.lam.shape == (m,) else np.zeros(m)
         z = warm.z.copy() if warm is not None and warm.z.shape == (n,) else np.zeros(n)
@@ -596,7 +606,7 @@ class _Run:
             x_new = ls.x
             # -- new point, Hessian update ------------------------------------------------------
             f_new, g_new, c_new, J_new = self._eval_all(x_new)
-            if not (np.isfinite(g_new).all() and np.isfinite(J_new).all()):
+            if not _all_finite(0.0, g_new, J_new):
                 status = Status.NUMERICAL_ERROR
                 nit += 1
                 break
