@@ -1,6 +1,6 @@
 """QP subproblems: backends by name, answer checks, fallback, elastic mode."""
 
-from .base import QPAnswer, QPBackend, QPData, check_answer
+from .base import QPAnswer, QPBackend, QPData, acceptable, check_answer
 from .registry import DEFAULT_BACKEND, FALLBACK_ORDER, available_backends, make_backend
 from .subproblem import QPSubproblemSolver, SubproblemResult
 
@@ -9,6 +9,7 @@ __all__ = [
     "QPAnswer",
     "QPBackend",
     "check_answer",
+    "acceptable",
     "available_backends",
     "make_backend",
     "DEFAULT_BACKEND",
