@@ -142,6 +142,22 @@ def test_time_budget():
     assert res.status is Status.MAX_TIME and res.time["total"] < 1.0
 
 
+def test_time_budget_does_not_start_an_iteration_that_would_overrun(monkeypatch):
+    # a fake clock for the solver that advances 1 s per reading: the solver reads it at the start
+    # (0 s), before the loop (1 s) and once per iteration (2, 3, 4 s, ...); after two iterations
+    # (4 s, mean length 1.5 s) a third would end at 5.5 s, the budget: it must not start (a check
+    # between iterations only would have run until 6 s, five iterations)
+    import types
+
+    import sqpkit.solver as solver_module
+
+    ticks = iter(range(1000))
+    monkeypatch.setattr(solver_module, "time",
+                        types.SimpleNamespace(perf_counter=lambda: float(next(ticks))))
+    res = sqpkit.minimize(rosen, [-1.2, 1.0], jac=rosen_der, options={"max_time": 5.5})
+    assert res.status is Status.MAX_TIME and res.nit == 2
+
+
 def test_history_records_each_iteration():
     res = sqpkit.minimize(rosen, [-1.2, 1.0], jac=rosen_der, options={"history": True})
     assert len(res.history) == res.nit
