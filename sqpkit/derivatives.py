@@ -93,8 +93,9 @@ def fd_jacobian(
 
 
 def _key(x: np.ndarray) -> bytes:
-    """Cache key of a point: its bytes (the solver's points are float64 arrays of shape (n,);
-    comparing bytes is far cheaper than ``np.array_equal`` for the sizes SQP works with)."""
+    """Cache key of a point: its bytes. Every point the solver passes is a float64 array of
+    shape (n,), so equal bytes mean an equal point (-0.0 and 0.0 differ: a re-evaluation, never
+    a wrong value); comparing bytes is far cheaper than ``np.array_equal`` at SQP's sizes."""
     return x.tobytes()
 
 
@@ -212,7 +213,7 @@ class Evaluator:
     def _check_grad(self, g: Any, which: str) -> np.ndarray:
         if type(g) is np.ndarray and g.shape == (self.n,) and g.dtype == np.float64:
             return g.copy()  # user functions may hand out a buffer they reuse
-        g = np.asarray(g, dtype=float).reshape(-1) if np.size(g) == self.n else np.asarray(g)
+        g = np.array(g, dtype=float).reshape(-1) if np.size(g) == self.n else np.asarray(g)
         if g.shape != (self.n,):
             raise ProblemDefinitionError(
                 f"{which} returned shape {np.shape(g)}; the gradient must have shape ({self.n},)."

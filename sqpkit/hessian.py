@@ -105,7 +105,11 @@ class HessianApproximation(abc.ABC):
             if yy > 0:
                 self.B = (yy / sy) * np.eye(s.size)
         self._first = False
+        B_old = None if self.guards_overflow else self.B
         what = self._update(s, y)
+        if B_old is not None and what != "skipped" and not np.isfinite(self.B).all():
+            self.B = B_old  # overflow on a tiny step
+            what = "skipped"
         if what == "skipped":
             self.n_skipped += 1
         else:
@@ -113,6 +117,11 @@ class HessianApproximation(abc.ABC):
             if what == "damped":
                 self.n_damped += 1
         return what
+
+    #: Whether ``_update`` itself leaves ``B`` untouched when the update would overflow; if not,
+    #: :meth:`update` checks the new ``B`` and restores the old one (so ``_update`` of such a
+    #: subclass must assign a new array rather than modify ``B`` in place).
+    guards_overflow: bool = False
 
     @abc.abstractmethod
     def _update(self, s: np.ndarray, y: np.ndarray) -> str: ...
@@ -137,6 +146,8 @@ class BFGS(HessianApproximation):
             raise ValueError(f"damping must be in [0, 1); got {damping!r}.")
         self.damping = damping
 
+    guards_overflow = True
+
     def _update(self, s: np.ndarray, y: np.ndarray) -> str:
         B = self.B
         Bs = B @ s
@@ -154,7 +165,8 @@ class BFGS(HessianApproximation):
             return "skipped"
         Bs_n = Bs / math.sqrt(sBs)
         y_n = y / math.sqrt(sy)
-        if not math.isfinite(float(Bs_n @ Bs_n) + float(y_n @ y_n)):
+        # |B_ij| <= max diag B (positive definite), so every updated entry stays below this
+        if not math.isfinite(float(B.diagonal().max()) + float(Bs_n @ Bs_n) + float(y_n @ y_n)):
             return "skipped"  # overflow on a tiny step
         # in place (B is owned: initialize() and reset() make fresh arrays)
         B -= np.multiply.outer(Bs_n, Bs_n)

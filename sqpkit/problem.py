@@ -11,7 +11,6 @@ where ``c`` stacks every constraint block the user gave (scipy dicts, ``LinearCo
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
@@ -276,7 +275,7 @@ class Problem:
             raise ProblemDefinitionError(
                 f"x0 has shape {np.shape(x0)}; expected ({self.n},) to match n={self.n}."
             )
-        if not (math.isfinite(float(x.sum())) or np.isfinite(x).all()):
+        if not np.isfinite(x).all():
             raise ProblemDefinitionError(
                 f"x0 has non-finite entries at indices {np.flatnonzero(~np.isfinite(x)).tolist()}; "
                 "give a finite starting point."

@@ -72,8 +72,8 @@ class SQPOptions:
         Iteration budget per solve.
     max_time : float or None
         Wall-clock budget per solve in [s]: no iteration starts that would, at the mean length
-        of the iterations so far, end after it (the first always runs); the best point found is
-        returned (status MAX_TIME).
+        of the iterations so far, end after it (the first runs unless the set-up used up the
+        budget); the best point found is returned (status MAX_TIME).
     ftol : float
         With ``stall_iter``: the run ends (status SMALL_STEP) when, in each of ``stall_iter``
         consecutive iterations, the merit function decreased by less than
@@ -250,15 +250,6 @@ class SQP:
         return _Run(self, problem, x0, warm_start, callback).run()
 
 
-def _all_finite(f: float, *arrays: np.ndarray) -> bool:
-    """Whether ``f`` and every entry of ``arrays`` are finite (one sum per array: a NaN or an
-    infinity anywhere makes the total non-finite; a sum that overflows is checked entry-wise)."""
-    total = f + sum(float(a.sum()) for a in arrays)
-    if math.isfinite(total):
-        return True
-    return math.isfinite(f) and all(bool(np.isfinite(a).all()) for a in arrays)
-
-
 def _callback_style(cb: Callable[..., Any]) -> str:
     """'result' for ``callback(intermediate_result)``, 'x' for ``callback(xk)`` (scipy's rule)."""
     if not callable(cb):
@@ -294,16 +285,19 @@ class _MeritFunction:
         f = ev.f(x)
         if not math.isfinite(f):
             return np.inf
-        # non-finite constraint values make the violation, and so the merit, non-finite
-        v = l1_violation(ev.cons(x), ev.cl, ev.cu)
+        c = ev.cons(x)
+        if not np.isfinite(c).all():
+            return np.inf
+        v = l1_violation(c, ev.cl, ev.cu)
         self._x, self._v = x, v
         return self.merit.value(f, v)
 
-    def violation_at(self, x: np.ndarray) -> float:
-        """l1 violation at ``x`` (the solver never modifies its points in place)."""
+    def violation_at(self, x: np.ndarray, c: np.ndarray) -> float:
+        """l1 violation at ``x``, where the constraints are ``c`` (reused when ``x`` is the last
+        point evaluated; the solver never modifies its points in place)."""
         if x is self._x:
             return self._v
-        return l1_violation(self.ev.cons(x), self.ev.cl, self.ev.cu)
+        return l1_violation(c, self.ev.cl, self.ev.cu)
 
 
 class _Run:
@@ -390,14 +384,13 @@ class _Run:
         LO, UP = self.kkt.lo, self.kkt.up  # stacked [lb; cl], [ub; cu]
         x = self.x
         f, g, c, J = self._eval_all(x)
-        if not _all_finite(f, g, c, J):
-            for name, val in (("fun", f), ("the gradient", g), ("the constraints", c),
-                              ("the constraint Jacobian", J)):
-                if not np.isfinite(val).all():
-                    raise ProblemDefinitionError(
-                        f"{name} is not finite at x0; start from a point where the problem is "
-                        "defined (tighten `bounds` to the functions' domain)."
-                    )
+        for name, val in (("fun", f), ("the gradient", g), ("the constraints", c),
+                          ("the constraint Jacobian", J)):
+            if not np.isfinite(val).all():
+                raise ProblemDefinitionError(
+                    f"{name} is not finite at x0; start from a point where the problem is defined "
+                    "(tighten `bounds` to the functions' domain)."
+                )
         warm = self.warm
         lam = warm.lam.copy() if warm is not None and warm.lam.shape == (m,) else np.zeros(m)
         z = warm.z.copy() if warm is not None and warm.z.shape == (n,) else np.zeros(n)
@@ -475,12 +468,12 @@ class _Run:
                 B = convexify(H)
             else:
                 B = self.hess.qp_matrix()
-            v = phi.violation_at(x)  # (known from the line search for an accepted point)
+            v = phi.violation_at(x, c)  # (known from the line search for an accepted point)
             dl, du = qlo[:n], qup[:n]
             rho = min(max(rho, merit.mu), ELASTIC_WEIGHT_MAX)
             warm_qp = (d_prev, lam, z) if d_prev is not None else (np.zeros(n), lam, z)
             # after an inconsistent linearisation, do not ask every fallback for the plain QP
-            sub = self.sqp._qp.solve(B, g, J, qlo, qup, rho, warm_qp,
+            sub = self.sqp._qp.solve(B, g, J, qlo, qup, rho=rho, warm=warm_qp,
                                      fallback_plain=not inconsistent)
             nqp += 1
             qp_time += sub.time
@@ -494,7 +487,7 @@ class _Run:
                 # multipliers this large mean the linearisation is nearly inconsistent (typical
                 # of an infeasible problem): take the elastic step, which bounds them by rho
                 rho = max(rho, lam_trigger)
-                sub_el = self.sqp._qp.solve(B, g, J, qlo, qup, rho, warm_qp, elastic=True)
+                sub_el = self.sqp._qp.solve(B, g, J, qlo, qup, rho=rho, warm=warm_qp, elastic=True)
                 nqp += 1
                 qp_time += sub_el.time
                 if sub_el.ok:
@@ -503,7 +496,7 @@ class _Run:
             while sub.elastic and sub.lin_violation > 0.0 and v > 0.0 and \
                     v - sub.lin_violation < 0.1 * v and rho < ELASTIC_WEIGHT_MAX:
                 rho = min(rho * ELASTIC_WEIGHT_GROWTH, ELASTIC_WEIGHT_MAX)
-                sub2 = self.sqp._qp.solve(B, g, J, qlo, qup, rho, warm_qp, elastic=True)
+                sub2 = self.sqp._qp.solve(B, g, J, qlo, qup, rho=rho, warm=warm_qp, elastic=True)
                 nqp += 1
                 qp_time += sub2.time
                 if not sub2.ok:
@@ -555,8 +548,8 @@ class _Run:
                     return None
                 c_soc = c_trial - J @ d  # rows re-linearised at x + d
                 s2 = self.sqp._qp.solve(B, g, J, np.concatenate((dl, cl - c_soc)),
-                                        np.concatenate((du, cu - c_soc)), rho,
-                                        (d, sub.lam, sub.z))
+                                        np.concatenate((du, cu - c_soc)), rho=rho,
+                                        warm=(d, sub.lam, sub.z))
                 nqp += 1
                 qp_time += s2.time
                 if not s2.ok or s2.elastic:
@@ -578,6 +571,7 @@ class _Run:
                 status = Status.SUCCESS if converged(k) else (
                     Status.NUMERICAL_ERROR if ls.nonfinite == ls.trials else
                     Status.LINESEARCH_FAILED)
+                k = kkt_now()  # of the multipliers returned (k above may be the previous ones')
                 nit += 1
                 break
             just_reset = False
@@ -606,7 +600,7 @@ class _Run:
             x_new = ls.x
             # -- new point, Hessian update ------------------------------------------------------
             f_new, g_new, c_new, J_new = self._eval_all(x_new)
-            if not _all_finite(0.0, g_new, J_new):
+            if not (np.isfinite(g_new).all() and np.isfinite(J_new).all()):
                 status = Status.NUMERICAL_ERROR
                 nit += 1
                 break
@@ -621,7 +615,8 @@ class _Run:
             stepped = (sub, ls, step_norm)
 
         # -- result ------------------------------------------------------------------------------
-        if status in BUDGET_EXITS and best is not None and best[1] is not x:
+        if status in BUDGET_EXITS and best is not None and best[1] is not x \
+                and not np.array_equal(best[1], x):
             _, x, f, g, c, J, lam, z = best
             k = self.kkt(g, J, c, x, lam, z)
         # (otherwise k is the KKT measure of the final x, lam, z: every exit above keeps it so)

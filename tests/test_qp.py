@@ -98,6 +98,6 @@ def test_inconsistent_linearisation_uses_elastic_mode():
     l = np.array([1.0, -np.inf])
     u = np.array([np.inf, -1.0])
     solver = QPSubproblemSolver("daqp", fallback=None)
-    res = solver.solve(P, q, C, np.r_[np.full(n, -np.inf), l], np.r_[np.full(n, np.inf), u], 1e3)
+    res = solver.solve(P, q, C, np.r_[np.full(n, -np.inf), l], np.r_[np.full(n, np.inf), u], rho=1e3)
     assert res.ok and res.elastic
     assert res.lin_violation == pytest.approx(2.0, rel=1e-6)

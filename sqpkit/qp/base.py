@@ -116,7 +116,8 @@ class QPBackend(abc.ABC):
         lam0: np.ndarray | None = None,
         z0: np.ndarray | None = None,
     ) -> QPAnswer:
-        """Solve ``qp`` (optionally warm-started); never raise on numerical failure."""
+        """Solve ``qp`` (optionally warm-started); never raise on numerical failure, and never
+        modify the arrays of ``qp`` (they may be views of the caller's)."""
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}({self.name!r})"
@@ -139,14 +140,15 @@ def check_answer(qp: QPData, ans: QPAnswer) -> QPAnswer:
     lam = ans.lam if ans.lam is not None and ans.lam.shape == (m,) else np.zeros(m)
     z = ans.z if ans.z is not None and ans.z.shape == (n,) else np.zeros(n)
     ans.lam, ans.z = lam, z
-    r = qp.P @ x
+    r = qp.P @ x  # (a non-finite x makes the residuals non-finite: tested below)
     r += qp.q
     r -= z
     r -= qp.C.T @ lam
     dual = float(np.abs(r).max())
     vals = np.concatenate((x, qp.C @ x))
     st = ans.stacked
-    mult = st if st is not None and z.base is st and lam.base is st else np.concatenate((z, lam))
+    mult = st if st is not None and st.size == n + m and z.base is st and lam.base is st \
+        else np.concatenate((z, lam))
     s_lo = vals - qp.lo
     s_up = qp.up - vals
     prim = -min(float(s_lo.min()), float(s_up.min()), 0.0)

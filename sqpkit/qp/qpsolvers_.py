@@ -83,7 +83,9 @@ class QpsolversBackend(QPBackend):
     def solve(self, qp, x0=None, lam0=None, z0=None) -> QPAnswer:  # type: ignore[override]
         import qpsolvers
 
-        n, C, l, u = qp.n, qp.C, qp.l, qp.u
+        # copies: some qpsolvers wrappers write into the arrays they are given (hpipm replaces
+        # infinite bounds in place), and these are views of the SQP's step bounds
+        n, C, l, u = qp.n, qp.C, qp.l.copy(), qp.u.copy()
         eq = l == u
         ie = np.flatnonzero(eq)
         iu = np.flatnonzero(~eq & np.isfinite(u))
@@ -91,8 +93,8 @@ class QpsolversBackend(QPBackend):
         G_parts = [C[iu], -C[il]]
         h_parts = [u[iu], -l[il]]
         jb_u = jb_l = np.zeros(0, dtype=int)
-        lb: np.ndarray | None = qp.lb
-        ub: np.ndarray | None = qp.ub
+        lb: np.ndarray | None = qp.lb.copy()
+        ub: np.ndarray | None = qp.ub.copy()
         if self.name in NEEDS_FINITE_BOX:
             jb_u = np.flatnonzero(np.isfinite(qp.ub))
             jb_l = np.flatnonzero(np.isfinite(qp.lb))

@@ -95,6 +95,7 @@ class QPSubproblemSolver:
         J: np.ndarray,
         lo: np.ndarray,
         up: np.ndarray,
+        *,
         rho: float,
         warm: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
         elastic: bool = False,
