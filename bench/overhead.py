@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import platform
 import statistics
 import time
 
@@ -36,10 +37,12 @@ def measure(problem, x0, warm, solver, repeats):
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--repeats", type=int, default=200)
+    ap.add_argument("--repeats", type=int, default=200, help="solves per round")
+    ap.add_argument("--rounds", type=int, default=3,
+                    help="interleaved rounds over all problems; the median round is reported")
     ap.add_argument("--out", default="bench/results/overhead.md")
     args = ap.parse_args()
-    rows = []
+    cases = []  # (label, problem, x0, warm start, solver)
     for horizon in (5, 10, 20):
         cfg = dmpc.load_scenario("circle", duration=3.0, horizon=horizon,
                                  **{"noise.enabled": False})
@@ -55,10 +58,9 @@ def main() -> None:
                 lp = sim_gn.controllers[3].last_problem
             cold = solver.solve(lp.problem, lp.x0)
             x0 = cold.x + 1e-3  # a perturbed start, warm-started: several iterations
-            rows.append((f"DMPC follower, Np = {horizon} (n = {lp.n}), "
-                         f"{'Gauss-Newton' if hessian == 'exact' else 'BFGS'}",
-                         *measure(lp.problem, x0, cold, solver, args.repeats)))
-            print(rows[-1], flush=True)
+            cases.append((f"DMPC follower, Np = {horizon} (n = {lp.n}), "
+                          f"{'Gauss-Newton' if hessian == 'exact' else 'BFGS'}",
+                          lp.problem, x0, cold, solver))
     n = 30
     rng = np.random.default_rng(0)
     A = rng.standard_normal((n, n))
@@ -66,17 +68,30 @@ def main() -> None:
     b = rng.standard_normal(n)
     prob = sqpkit.Problem(lambda x: 0.5 * x @ H @ x + b @ x + 0.1 * np.sum(x ** 4), n,
                           jac=lambda x: H @ x + b + 0.4 * x ** 3, bounds=[(-0.3, 0.3)] * n)
-    rows.append(("synthetic quartic, n = 30, 30 bounds, BFGS",
-                 *measure(prob, np.zeros(n), None, sqpkit.SQP(), args.repeats)))
-    print(rows[-1], flush=True)
-    lines = [f"# sqpkit overhead per SQP iteration (median of {args.repeats} solves; "
-             f"sqpkit {sqpkit.__version__}, numpy {np.__version__}, "
-             f"{time.strftime('%Y-%m-%d')})", "",
-             "| problem | overhead per iteration [us] | solve [ms] | user functions [ms] | "
-             "QP backend [ms] | iterations |", "|---|---|---|---|---|---|"]
-    for label, o, t, e, q, it in rows:
-        lines.append(f"| {label} | {1e6 * o:.0f} | {1e3 * t:.3f} | {1e3 * e:.3f} | "
-                     f"{1e3 * q:.3f} | {it:.0f} |")
+    cases.append(("synthetic quartic, n = 30, 30 bounds, BFGS", prob, np.zeros(n), None,
+                  sqpkit.SQP()))
+    rounds: dict[str, list[tuple]] = {c[0]: [] for c in cases}
+    for r in range(args.rounds):  # interleaved, so that a busy spell hits every problem alike
+        for label, problem, x0, warm, solver in cases:
+            rounds[label].append(measure(problem, x0, warm, solver, args.repeats))
+            print(r + 1, label, f"{1e6 * rounds[label][-1][0]:.0f} us", flush=True)
+    rows = []
+    for label, _, _, _, _ in cases:
+        per_round = sorted(rounds[label])  # by overhead per iteration: the median round
+        rows.append((label, *per_round[len(per_round) // 2],
+                     [1e6 * x[0] for x in rounds[label]]))
+    lines = [f"# sqpkit overhead per SQP iteration (median round of {args.rounds} interleaved "
+             f"rounds of {args.repeats} solves each; sqpkit {sqpkit.__version__}, numpy "
+             f"{np.__version__}, {platform.processor() or platform.machine()}, "
+             f"{os.cpu_count()} CPUs, {time.strftime('%Y-%m-%d')})", "",
+             "`python bench/overhead.py` (overhead = (total - user functions - QP backend call) / "
+             "iterations, from `SQPResult.time`; sqpkit's default tolerances)", "",
+             "| problem | overhead per iteration [us] | rounds [us] | solve [ms] | "
+             "user functions [ms] | QP backend [ms] | iterations |",
+             "|---|---|---|---|---|---|---|"]
+    for label, o, t, e, q, it, each in rows:
+        lines.append(f"| {label} | {1e6 * o:.0f} | {', '.join(f'{v:.0f}' for v in each)} | "
+                     f"{1e3 * t:.3f} | {1e3 * e:.3f} | {1e3 * q:.3f} | {it:.0f} |")
     text = "\n".join(lines) + "\n"
     with open(args.out, "w") as fh:
         fh.write(text)
