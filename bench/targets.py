@@ -23,9 +23,7 @@ import time
 
 from bench.environment import describe, pin_threads
 
-pin_threads(1)
-
-import numpy as np  # noqa: E402
+pin_threads(1)  # before NumPy is imported (by dmpc and the solvers)
 
 #: (label, bench configuration name); the first is the reference of the ratios.
 CONFIGS = [
@@ -91,7 +89,7 @@ def main() -> None:
         "* **Versions:** " + ", ".join(f"{k} {vers[k]}" for k in
                                        ("sqpkit", "numpy", "scipy", "daqp", "casadi") if k in vers),
         f"* **Scenario:** `circle` (5 robots, Np = {cfg.horizon}, {cfg.duration:.0f} s, "
-        f"{int(round(cfg.duration / cfg.Ts))} steps x 5 robots per run, noise on, seed "
+        f"{round(cfg.duration / cfg.Ts)} steps x 5 robots per run, noise on, seed "
         f"{cfg.seed}); {args.repeats} runs per configuration, rounds interleaved",
         "* **Stopping rules:** sqpkit `tol=1e-6` (scaled KKT), `constraint_tol=1e-8`; SLSQP "
         "`ftol=1e-6`; IPOPT `tol=1e-8`; sqpmethod `tol_pr=tol_du=1e-8` (none loosened for speed)",

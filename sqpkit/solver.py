@@ -514,8 +514,7 @@ class _Run:
                     break
             if sub.elastic:  # the elastic multipliers are bounded by rho: so is the penalty
                 merit.mu = min(max(merit.mu, rho), PENALTY_FACTOR_ELASTIC * rho)
-            if sub.elastic:
-                lam_max = float(np.abs(sub.lam).max())
+                lam_max = float(np.abs(sub.lam).max())  # (of the elastic step taken)
             gd = float(g @ d)
             dBd = float(d @ B @ d) if v > lin_v else 0.0  # (only the violation rule needs it)
             merit.update(gd, dBd, v, lin_v, lam_max, cap=PENALTY_FACTOR_ELASTIC * rho
@@ -557,7 +556,8 @@ class _Run:
                 return np.minimum(np.maximum(s2.d, dl), du)
 
             ls = armijo_backtracking(phi, x, d, phi0, dphi, opt.min_alpha, opt.armijo,
-                                     soc if m else None, clip=lambda y: np.minimum(np.maximum(y, lb), ub))
+                                     soc if m else None,
+                                     clip=lambda y: np.minimum(np.maximum(y, lb), ub))
             if not ls.ok and self.hess is not None and not just_reset \
                     and ls.nonfinite < ls.trials:
                 self.hess.reset()  # a poor quasi-Newton matrix is the usual cause: restart it
