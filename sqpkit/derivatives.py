@@ -306,18 +306,19 @@ class Evaluator:
 
     # -- Hessian of the Lagrangian -----------------------------------------------------------
     def hess_lagrangian(self, x: np.ndarray, lam: np.ndarray) -> np.ndarray:
-        """``hess f(x) - sum_i lam_i hess c_i(x)``, shape (n, n) (sqpkit's sign convention)."""
+        """``hess f(x) - sum_i lam_i hess c_i(x)``, shape (n, n) (sqpkit's sign convention), as
+        the user's functions return it: :func:`sqpkit.hessian.convexify` symmetrises it."""
         p = self.problem
         H = self._as_matrix(self._user("hess", p.hess, x, *p.args), "hess")  # type: ignore[arg-type]
         for b, sl in zip(p.blocks, self.slices):
             if b.linear is None and b.hess is not None:
                 v = -lam[sl]
-                if np.any(v):
+                if v.any():
                     H = H + self._as_matrix(
                         self._user(f"{b.name}.hess", b.hess, x, v, *b.args), f"{b.name}.hess"
                     )
         self.nhev += 1
-        return 0.5 * (H + H.T)
+        return H
 
     def _as_matrix(self, H: Any, which: str) -> np.ndarray:
         if sp.issparse(H):

@@ -38,7 +38,7 @@ def convexify(H: np.ndarray, rel: float = CONVEXIFY_REL, abs_: float = CONVEXIFY
     beyond ``delta`` it is returned unchanged (a Cholesky test avoids the eigendecomposition).
     """
     H = 0.5 * (H + H.T)
-    diag = np.abs(np.diagonal(H))
+    diag = np.abs(H.diagonal())
     delta = max(abs_, rel * float(diag.max())) if H.size else abs_
     shifted = H.copy()
     shifted.flat[:: H.shape[0] + 1] -= delta
