@@ -397,7 +397,11 @@ def write_report(run_path: Path, out_dir: Path) -> Path:
            "each solver's time is evaluation.",
            "* sqpkit's QP fallback may hand a subproblem to another backend; the QP table "
            "shows how often.",
-           "* Timings depend on the machine and its load; compare ratios within this run.", ""]
+           "* Timings depend on the machine and its load; compare ratios within this run. Work "
+           "items run side by side (one per worker process), so on a machine with few cores "
+           "the closed-loop simulations share it with other items: for the per robot-step "
+           "times of the closed loop alone, use `python bench/targets.py` (serial, "
+           "interleaved repeats; results/targets.md).", ""]
     page = out_dir / "report.md"
     page.write_text("\n".join(md))
     return page
