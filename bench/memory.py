@@ -15,6 +15,8 @@ import os
 import subprocess
 import sys
 
+from bench.summary import write_markdown
+
 CHILD = r"""
 import json, resource, sys, time
 import dmpc
@@ -53,10 +55,7 @@ def main() -> None:
         d_log = rows[-1]["log_mb"] - rows[0]["log_mb"]
         lines += ["", f"Growth from {rows[0]['steps']} to {rows[-1]['steps']} steps: "
                       f"{d_rss:.1f} MB RSS for {d_log:.1f} MB more log."]
-    text = "\n".join(lines) + "\n"
-    with open(args.out, "w") as fh:
-        fh.write(text)
-    print(text)
+    write_markdown(args.out, lines)
 
 
 if __name__ == "__main__":

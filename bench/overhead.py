@@ -23,6 +23,8 @@ import numpy as np  # noqa: E402
 import dmpc  # noqa: E402
 import sqpkit  # noqa: E402
 
+from bench.summary import write_markdown  # noqa: E402
+
 
 def measure(problem, x0, warm, solver, repeats):
     per_it, tot, ev, qp, nit = [], [], [], [], []
@@ -92,10 +94,7 @@ def main() -> None:
     for label, o, t, e, q, it, each in rows:
         lines.append(f"| {label} | {1e6 * o:.0f} | {', '.join(f'{v:.0f}' for v in each)} | "
                      f"{1e3 * t:.3f} | {1e3 * e:.3f} | {1e3 * q:.3f} | {it:.0f} |")
-    text = "\n".join(lines) + "\n"
-    with open(args.out, "w") as fh:
-        fh.write(text)
-    print(text)
+    write_markdown(args.out, lines)
 
 
 if __name__ == "__main__":

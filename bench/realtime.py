@@ -20,6 +20,8 @@ os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import dmpc  # noqa: E402
 
+from bench.summary import write_markdown  # noqa: E402
+
 CONFIGS = [
     ("full convergence (tol 1e-6)", {}),
     ("real-time, 1 iteration", {"solver.max_iter": 1, "solver.real_time": True}),
@@ -60,11 +62,7 @@ def main() -> None:
     for label, rms, mx, med, p95, it, fails, dmin in rows:
         lines.append(f"| {label} | {1e3 * rms:.2f} | {100 * (rms / base - 1):+.1f} % | "
                      f"{1e3 * mx:.1f} | {med:.3f} | {p95:.3f} | {it:.2f} | {fails} | {dmin:.3f} |")
-    text = "\n".join(lines) + "\n"
-    os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
-    with open(args.out, "w") as fh:
-        fh.write(text)
-    print(text)
+    write_markdown(args.out, lines)
 
 
 if __name__ == "__main__":

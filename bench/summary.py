@@ -20,6 +20,7 @@ from typing import Any, Callable, Iterable, Optional
 import numpy as np
 
 __all__ = [
+    "write_markdown",
     "SGM_SHIFT",
     "BASELINE",
     "sgm",
@@ -321,3 +322,16 @@ DMPC_HEADLINE_HEADERS = ["solver", "median ms", "p95 ms", "SQP iters median",
 CLOSED_HEADERS = ["solver", "median ms", "p95 ms", "median / SLSQP-fd", "SQP iters median",
                   "SQP iters mean", "formation RMS [m]", "formation max [m]", "min distance [m]",
                   "failures", "robot-steps"]
+
+
+def write_markdown(path: str, lines: list[str]) -> str:
+    """Write ``lines`` (one markdown document) to ``path``, creating its folder, and print it;
+    returns the text (the stand-alone measurement scripts end with this)."""
+    import os
+
+    text = "\n".join(lines) + "\n"
+    os.makedirs(os.path.dirname(path) or ".", exist_ok=True)
+    with open(path, "w") as fh:
+        fh.write(text)
+    print(text)
+    return text

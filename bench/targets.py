@@ -16,7 +16,6 @@ for IPOPT and sqpmethod; none is loosened for speed.
 from __future__ import annotations
 
 import argparse
-import os
 import platform
 import statistics
 import time
@@ -47,6 +46,7 @@ def main() -> None:
     import dmpc
 
     from bench.closed_loop import run_closed_loop
+    from bench.summary import write_markdown
     from bench.solvers import all_specs, casadi_available
 
     specs = all_specs()
@@ -106,11 +106,7 @@ def main() -> None:
             f"| {lab} (`{name}`) | {1e3 * tm:.3f} | {1e3 * tp:.3f} | {tm / ref[2]:.2f} | "
             + ", ".join(f"{1e3 * t:.3f}" for t in each)
             + f" | {1e3 * rms:.2f} | {100 * (rms / ref[5] - 1):+.1f} % | {nit:.2f} | {fails} |")
-    text = "\n".join(lines) + "\n"
-    os.makedirs(os.path.dirname(args.out) or ".", exist_ok=True)
-    with open(args.out, "w") as fh:
-        fh.write(text)
-    print(text)
+    write_markdown(args.out, lines)
 
 
 if __name__ == "__main__":

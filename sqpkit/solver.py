@@ -336,9 +336,6 @@ class _Run:
     def _eval_all(self, x: np.ndarray) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
         return self.ev.f(x), self.ev.grad(x), self.ev.cons(x), self.ev.cjac(x)
 
-    def _merit_at(self, merit: L1Merit) -> _MeritFunction:
-        return _MeritFunction(self.ev, merit)
-
     def _refined(self, g, J, c, x, lam, z, k):
         """Multipliers re-estimated on the active set, kept if they verify KKT better."""
         ev = self.ev
@@ -398,7 +395,7 @@ class _Run:
         if self.hess is not None:
             self.hess.initialize(n, warm.B if warm is not None else None)
         merit = L1Merit(opt.penalty)
-        phi = self._merit_at(merit)
+        phi = _MeritFunction(ev, merit)
         rho = ELASTIC_WEIGHT_MIN
         qp_time = 0.0
         nqp = 0
