@@ -281,7 +281,8 @@ class Evaluator:
                 J[sl] = b.linear
             elif callable(b.jac):
                 Jb = self._user(f"{b.name}.jac", b.jac, x, *b.args)
-                Jb = np.asarray(Jb.toarray() if sp.issparse(Jb) else Jb, dtype=float)
+                if type(Jb) is not np.ndarray or Jb.dtype != np.float64:
+                    Jb = np.asarray(Jb.toarray() if sp.issparse(Jb) else Jb, dtype=float)
                 if Jb.shape != (s, self.n):
                     # only the unambiguous flat forms: one row (n,), or one variable (s,)
                     if Jb.ndim == 1 and ((s == 1 and Jb.size == self.n) or

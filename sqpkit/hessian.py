@@ -28,6 +28,8 @@ TINY = 1e-280
 #: Smallest eigenvalue allowed in the QP's Hessian, relative to its largest one (and absolute).
 CONVEXIFY_REL = 1e-8
 CONVEXIFY_ABS = 1e-10
+#: ``np.maximum.reduce``: the reduction without ``ndarray.max``'s Python-level wrapper (hot path).
+_amax = np.maximum.reduce
 
 
 def convexify(H: np.ndarray, rel: float = CONVEXIFY_REL, abs_: float = CONVEXIFY_ABS) -> np.ndarray:
@@ -99,12 +101,13 @@ class HessianApproximation(abc.ABC):
 
         Returns a one-word description: 'updated', 'damped' or 'skipped'.
         """
-        sy = float(s @ y)
-        if self._first and self.init_scale == "auto" and sy > 0:
-            yy = float(y @ y)
-            if yy > 0:
-                self.B = (yy / sy) * np.eye(s.size)
-        self._first = False
+        if self._first:
+            sy = float(s @ y)
+            if self.init_scale == "auto" and sy > 0:
+                yy = float(y @ y)
+                if yy > 0:
+                    self.B = (yy / sy) * np.eye(s.size)
+            self._first = False
         B_old = None if self.guards_overflow else self.B
         what = self._update(s, y)
         if B_old is not None and what != "skipped" and not np.isfinite(self.B).all():
@@ -153,7 +156,7 @@ class BFGS(HessianApproximation):
         Bs = B @ s
         sBs = float(s @ Bs)
         sy = float(s @ y)
-        if not (np.isfinite(sBs) and np.isfinite(sy)) or sBs <= TINY:  # y = NaN gives sy = NaN
+        if not (math.isfinite(sBs) and math.isfinite(sy)) or sBs <= TINY:  # y = NaN: sy = NaN
             return "skipped"
         what = "updated"
         if sy < self.damping * sBs:
@@ -166,7 +169,7 @@ class BFGS(HessianApproximation):
         Bs_n = Bs / math.sqrt(sBs)
         y_n = y / math.sqrt(sy)
         # |B_ij| <= max diag B (positive definite), so every updated entry stays below this
-        if not math.isfinite(float(B.diagonal().max()) + float(Bs_n @ Bs_n) + float(y_n @ y_n)):
+        if not math.isfinite(float(_amax(B.diagonal())) + float(Bs_n @ Bs_n) + float(y_n @ y_n)):
             return "skipped"  # overflow on a tiny step
         # in place (B is owned: initialize() and reset() make fresh arrays)
         B -= np.multiply.outer(Bs_n, Bs_n)

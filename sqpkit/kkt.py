@@ -4,16 +4,21 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["KKT", "kkt_residuals", "scaled_violation", "refine_multipliers"]
+__all__ = ["KKT", "kkt_residuals", "scaled_violation", "refine_multipliers", "complementarity"]
+
+# The reductions without ``ndarray.max``'s Python-level wrapper (these run every iteration).
+_amax = np.maximum.reduce
+_amin = np.minimum.reduce
 
 
-def scaled_violation(
-    c: np.ndarray, cl: np.ndarray, cu: np.ndarray, x: np.ndarray, lb: np.ndarray, ub: np.ndarray
-) -> tuple[float, float]:
-    """(max violation, max violation relative to ``max(1, |bound|)``) of rows and bounds."""
-    k = KKT(cl, cu, lb, ub)
-    v = np.concatenate((x, c))
-    return k.violation(k.lo - v, k.up - v)
+def complementarity(mult: np.ndarray, s_lo: np.ndarray, s_up: np.ndarray) -> float:
+    """``max_i |mult_i * slack_i|``, the slack taken on the side the multiplier acts on:
+    ``s_lo`` where ``mult_i > 0``, ``s_up`` otherwise (either sign convention of the slacks);
+    a multiplier acting on an infinite side (a sign error) counts whole (slack 1)."""
+    slack = np.where(mult > 0.0, s_lo, s_up)
+    slack[np.isinf(slack)] = 1.0
+    slack *= mult
+    return float(_amax(np.abs(slack, out=slack)))
 
 
 class KKT:
@@ -40,11 +45,11 @@ class KKT:
 
     def violation(self, dlo: np.ndarray, dup: np.ndarray) -> tuple[float, float]:
         """(max violation, max relative violation) from ``dlo = lo - v`` and ``dup = up - v``."""
-        worst = max(float(dlo.max()), -float(dup.min()), 0.0)
+        worst = max(float(_amax(dlo)), -float(_amin(dup)), 0.0) if dlo.size else 0.0
         if worst == 0.0:
             return 0.0, 0.0
         lo_scale, up_scale = self.scales
-        rel = max(float((dlo / lo_scale).max()), -float((dup / up_scale).min()), 0.0)
+        rel = max(float(_amax(dlo / lo_scale)), -float(_amin(dup / up_scale)), 0.0)
         return worst, rel
 
     def __call__(self, g: np.ndarray, J: np.ndarray, c: np.ndarray, x: np.ndarray,
@@ -53,23 +58,21 @@ class KKT:
         return self.at(g, J, lam, z, self.lo - v, self.up - v)
 
     def at(self, g: np.ndarray, J: np.ndarray, lam: np.ndarray, z: np.ndarray,
-           dlo: np.ndarray, dup: np.ndarray) -> dict[str, float]:
+           dlo: np.ndarray, dup: np.ndarray, mult: np.ndarray | None = None) -> dict[str, float]:
         """The residuals from the step bounds ``dlo = lo - v``, ``dup = up - v`` at ``v = [x; c]``
-        (the bounds of the SQP's QP, which the solver forms anyway)."""
+        (the bounds of the SQP's QP, which the solver forms anyway); ``mult`` is ``[z; lam]``
+        when the caller has it stacked."""
         r = g - z
         if self.m:
             r -= J.T @ lam
-            mult = np.concatenate((z, lam))
+            if mult is None:
+                mult = np.concatenate((z, lam))
         else:
             mult = z
-        # |multiplier| * slack on the side it acts on; on an absent side (a sign error) the
-        # multiplier counts whole
-        slack = np.where(mult > 0.0, dlo, dup)
-        slack[np.isinf(slack)] = 1.0
-        comp = float(np.abs(mult * slack).max())
-        stat = float(np.abs(r).max())
+        comp = complementarity(mult, dlo, dup) if mult.size else 0.0
+        stat = float(_amax(np.abs(r))) if r.size else 0.0
         feas, feas_rel = self.violation(dlo, dup)
-        scale = max(1.0, float(np.abs(g).max()))
+        scale = max(1.0, float(_amax(np.abs(g)))) if g.size else 1.0
         return {
             "stationarity": stat,
             "feasibility": feas,

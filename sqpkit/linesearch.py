@@ -70,7 +70,10 @@ def armijo_backtracking(
     arc: np.ndarray | None = None
     while alpha >= alpha_min and trials < max_trials:
         # clipped: x + (ub - x) can exceed ub by one rounding step
-        xt = clip(x + alpha * d if arc is None else x + alpha * d + alpha * alpha * arc)
+        if arc is not None:
+            xt = clip(x + alpha * d + alpha * alpha * arc)
+        else:  # (1.0 * d is d: the full step skips the product)
+            xt = clip(x + d if alpha == 1.0 else x + alpha * d)
         phi = merit(xt)
         trials += 1
         if phi <= phi0 + c1 * alpha * dphi:

@@ -38,6 +38,15 @@ __all__ = ["SQP", "SQPOptions", "SQPState", "InvalidOptionError"]
 #: than RESET_ALPHA, or once when the line search fails (as SLSQP and NLPQL restart B).
 RESET_ALPHA = 1e-3
 RESET_AFTER = 5
+_amax = np.maximum.reduce  # (without ndarray.max's Python-level wrapper: hot path)
+
+
+def _all_finite(a: np.ndarray) -> bool:
+    """``np.isfinite(a).all()``; the sum is finite only if every entry is (one reduction),
+    and the entries are checked one by one only when it is not (overflow or a non-finite)."""
+    return math.isfinite(float(np.add.reduce(a, axis=None))) or bool(np.isfinite(a).all())
+
+
 #: Ends where the best point seen is returned rather than the last iterate; "best" is the lowest
 #: objective among points with scaled violation <= NEARLY_FEASIBLE, else the least violation.
 BUDGET_EXITS = (Status.MAX_ITER, Status.MAX_TIME, Status.CALLBACK_STOP)
@@ -286,7 +295,7 @@ class _MeritFunction:
         if not math.isfinite(f):
             return np.inf
         c = ev.cons(x)
-        if not np.isfinite(c).all():
+        if not _all_finite(c):
             return np.inf
         v = l1_violation(c, ev.cl, ev.cu)
         self._x, self._v = x, v
@@ -383,7 +392,7 @@ class _Run:
         f, g, c, J = self._eval_all(x)
         for name, val in (("fun", f), ("the gradient", g), ("the constraints", c),
                           ("the constraint Jacobian", J)):
-            if not np.isfinite(val).all():
+            if not (math.isfinite(val) if isinstance(val, float) else _all_finite(val)):
                 raise ProblemDefinitionError(
                     f"{name} is not finite at x0; start from a point where the problem is defined "
                     "(tighten `bounds` to the functions' domain)."
@@ -391,6 +400,7 @@ class _Run:
         warm = self.warm
         lam = warm.lam.copy() if warm is not None and warm.lam.shape == (m,) else np.zeros(m)
         z = warm.z.copy() if warm is not None and warm.z.shape == (n,) else np.zeros(n)
+        mult = None  # [z; lam] stacked, when the QP answer has it so (saves the KKT test a copy)
         d_prev = warm.d if warm is not None and warm.d is not None and warm.d.shape == (n,) else None
         if self.hess is not None:
             self.hess.initialize(n, warm.B if warm is not None else None)
@@ -407,6 +417,11 @@ class _Run:
         if opt.verbose:
             print(f"{'iter':>4} {'f':>14} {'maxcv':>9} {'optim':>9} {'step':>9} {'alpha':>8} "
                   f"{'penalty':>9} {'qp ms':>7} qp")
+
+        def clip(y: np.ndarray) -> np.ndarray:
+            """``y`` moved into the bounds, in place (the line search passes a fresh array)."""
+            np.maximum(y, lb, out=y)
+            return np.minimum(y, ub, out=y)
 
         def kkt_now() -> dict[str, float]:
             return self.kkt(g, J, c, x, lam, z)
@@ -434,7 +449,7 @@ class _Run:
         while True:
             xc = np.concatenate((x, c)) if m else x
             qlo, qup = LO - xc, UP - xc  # bounds of [d; J d]: [lb - x; cl - c], [ub - x; cu - c]
-            k = self.kkt.at(g, J, lam, z, qlo, qup)
+            k = self.kkt.at(g, J, lam, z, qlo, qup, mult)
             record_best(k)
             if stepped is not None and self._report(nit, f, k, stepped, merit.mu, history):
                 status = Status.CALLBACK_STOP
@@ -479,7 +494,7 @@ class _Run:
                 qp_attempts = sub.attempts
                 break
             lam_trigger = ELASTIC_TRIGGER * k["scale"]
-            lam_max = float(np.abs(sub.lam).max()) if m else 0.0
+            lam_max = float(_amax(np.abs(sub.lam))) if m else 0.0
             if not sub.elastic and lam_max > lam_trigger:
                 # multipliers this large mean the linearisation is nearly inconsistent (typical
                 # of an infeasible problem): take the elastic step, which bounds them by rho
@@ -502,7 +517,8 @@ class _Run:
             inconsistent = sub.elastic and sub.lin_violation > 0.0
             last_backend = sub.backend
             served[sub.backend] += 1
-            d = np.minimum(np.maximum(sub.d, dl), du)
+            # (inside the bounds already when the QP check found no violation at all)
+            d = sub.d if sub.primal_residual == 0.0 else np.minimum(np.maximum(sub.d, dl), du)
             lin_v = sub.lin_violation
             if sub.elastic and v > 0 and (v - lin_v) <= 1e-10 * max(1.0, v) \
                     and rho >= ELASTIC_WEIGHT_MAX:
@@ -511,16 +527,16 @@ class _Run:
                     break
             if sub.elastic:  # the elastic multipliers are bounded by rho: so is the penalty
                 merit.mu = min(max(merit.mu, rho), PENALTY_FACTOR_ELASTIC * rho)
-                lam_max = float(np.abs(sub.lam).max())  # (of the elastic step taken)
+                lam_max = float(_amax(np.abs(sub.lam)))  # (of the elastic step taken)
             gd = float(g @ d)
             dBd = float(d @ B @ d) if v > lin_v else 0.0  # (only the violation rule needs it)
             merit.update(gd, dBd, v, lin_v, lam_max, cap=PENALTY_FACTOR_ELASTIC * rho
                          if sub.elastic else None)
             dphi = merit.directional_derivative(gd, v, lin_v)
-            step_norm = float(np.abs(d).max())
+            step_norm = float(_amax(np.abs(d)))
 
             # -- negligible step: the QP multipliers decide ------------------------------------
-            if step_norm <= opt.xtol * (1.0 + float(np.abs(x).max())):
+            if step_norm <= opt.xtol * (1.0 + float(_amax(np.abs(x)))):
                 lam, z = sub.lam, sub.z
                 k = kkt_now()
                 if not converged(k):
@@ -554,7 +570,7 @@ class _Run:
 
             ls = armijo_backtracking(phi, x, d, phi0, dphi, opt.min_alpha, opt.armijo,
                                      soc if m else None,
-                                     clip=lambda y: np.minimum(np.maximum(y, lb), ub))
+                                     clip=clip)
             if not ls.ok and self.hess is not None and not just_reset \
                     and ls.nonfinite < ls.trials:
                 self.hess.reset()  # a poor quasi-Newton matrix is the usual cause: restart it
@@ -597,11 +613,11 @@ class _Run:
             x_new = ls.x
             # -- new point, Hessian update ------------------------------------------------------
             f_new, g_new, c_new, J_new = self._eval_all(x_new)
-            if not (np.isfinite(g_new).all() and np.isfinite(J_new).all()):
+            if not (_all_finite(g_new) and _all_finite(J_new)):
                 status = Status.NUMERICAL_ERROR
                 nit += 1
                 break
-            lam, z = sub.lam, sub.z
+            lam, z, mult = sub.lam, sub.z, sub.mult
             d_prev = x_new - x
             if self.hess is not None:
                 # change of the Lagrangian gradient at the new multipliers (one product)

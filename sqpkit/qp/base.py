@@ -19,7 +19,12 @@ from typing import Any
 
 import numpy as np
 
+from ..kkt import complementarity
+
 __all__ = ["QPData", "QPAnswer", "QPBackend", "acceptable", "check_answer"]
+
+_amax = np.maximum.reduce  # (without ndarray.max's Python-level wrapper: hot path)
+_amin = np.minimum.reduce
 
 
 @dataclass(init=False)
@@ -91,7 +96,8 @@ class QPAnswer:
     dual_residual: float = np.inf
     complementarity: float = np.inf
     #: Optional: the multipliers stacked as ``[z; lam]`` when ``z`` and ``lam`` are views of it
-    #: (a backend that has them in that order, as DAQP does, saves the check a copy).
+    #: (a backend that has them in that order, as DAQP does, saves the check a copy);
+    #: :func:`check_answer` sets it to ``[z; lam]`` in every case.
     stacked: np.ndarray | None = None
 
 
@@ -143,18 +149,18 @@ def check_answer(qp: QPData, ans: QPAnswer) -> QPAnswer:
     r = qp.P @ x  # (a non-finite x makes the residuals non-finite: tested below)
     r += qp.q
     r -= z
-    r -= qp.C.T @ lam
-    dual = float(np.abs(r).max())
-    vals = np.concatenate((x, qp.C @ x))
+    if m:
+        r -= qp.C.T @ lam
+    dual = float(_amax(np.abs(r)))
+    vals = np.concatenate((x, qp.C @ x)) if m else x
     st = ans.stacked
     mult = st if st is not None and st.size == n + m and z.base is st and lam.base is st \
-        else np.concatenate((z, lam))
+        else (np.concatenate((z, lam)) if m else z)
+    ans.stacked = mult  # (now always [z; lam], for the caller's KKT test)
     s_lo = vals - qp.lo
     s_up = qp.up - vals
-    prim = -min(float(s_lo.min()), float(s_up.min()), 0.0)
-    slack = np.where(mult > 0.0, s_lo, s_up)
-    slack[np.isinf(slack)] = 1.0
-    comp = float(np.abs(mult * slack).max())
+    prim = -min(float(_amin(s_lo)), float(_amin(s_up)), 0.0)
+    comp = complementarity(mult, s_lo, s_up)
     if not (math.isfinite(dual) and math.isfinite(comp) and math.isfinite(prim)):
         ans.found = False
         return ans

@@ -47,6 +47,10 @@ class SubproblemResult:
     lin_violation: float = 0.0
     time: float = 0.0
     attempts: list[str] = field(default_factory=list)
+    #: ``[z; lam]`` stacked (``z`` and ``lam`` may be views of it), when the backend had it so
+    mult: np.ndarray | None = None
+    #: Largest violation of the QP's bounds by ``d`` (0: ``d`` is inside them exactly)
+    primal_residual: float = np.inf
 
 
 class QPSubproblemSolver:
@@ -131,7 +135,7 @@ class QPSubproblemSolver:
         if self._acceptable(qp, ans):
             res.attempts.append(f"{backend.name}: ok")
             return SubproblemResult(True, ans.x, ans.lam, ans.z, backend.name, False, 0.0,
-                                    res.time, res.attempts)
+                                    res.time, res.attempts, ans.stacked, ans.primal_residual)
         res.attempts.append(f"{backend.name}: {self._why(ans)}")
         return None
 
