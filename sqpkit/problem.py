@@ -69,8 +69,9 @@ def _normalize_bounds(bounds: Any, n: int) -> tuple[np.ndarray, np.ndarray]:
         return np.full(n, -np.inf), np.full(n, np.inf)
     if isinstance(bounds, Bounds):
         try:
-            lb = np.broadcast_to(np.asarray(bounds.lb, dtype=float), (n,)).copy()
-            ub = np.broadcast_to(np.asarray(bounds.ub, dtype=float), (n,)).copy()
+            lb, ub = (np.array(b, dtype=float) if np.shape(b) == (n,) else
+                      np.broadcast_to(np.asarray(b, dtype=float), (n,)).copy()
+                      for b in (bounds.lb, bounds.ub))
         except ValueError:
             raise ProblemDefinitionError(
                 f"bounds: Bounds.lb has shape {np.shape(bounds.lb)} and Bounds.ub "
@@ -91,6 +92,13 @@ def _normalize_bounds(bounds: Any, n: int) -> tuple[np.ndarray, np.ndarray]:
             )
         lb = np.empty(n)
         ub = np.empty(n)
+        try:  # numbers only (the common case): one conversion; None (NaN here) takes the loop
+            arr = np.array(pairs, dtype=float)
+            if arr.shape == (n, 2) and not np.isnan(arr).any():
+                lb, ub = arr[:, 0].copy(), arr[:, 1].copy()
+                pairs = []
+        except (TypeError, ValueError):
+            pass
         for i, pair in enumerate(pairs):
             try:
                 lo, hi = pair
@@ -105,7 +113,9 @@ def _normalize_bounds(bounds: Any, n: int) -> tuple[np.ndarray, np.ndarray]:
                 raise ProblemDefinitionError(
                     f"bounds[{i}]={pair!r}: each bound must be a number, +-inf or None."
                 ) from None
-    if np.any(np.isnan(lb)) or np.any(np.isnan(ub)):
+    if (lb <= ub).all():  # (False for NaN too)
+        return lb, ub
+    if np.isnan(lb).any() or np.isnan(ub).any():
         raise ProblemDefinitionError("bounds contain NaN; use -inf/+inf (or None) for no bound.")
     bad = np.flatnonzero(lb > ub)
     if bad.size:

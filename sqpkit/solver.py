@@ -437,6 +437,7 @@ class _Run:
             if best is None or key < best[0]:  # (the arrays are never modified in place)
                 best = (key, x, f, g, c, J, lam, z)
 
+        reporting = opt.verbose or opt.history or self.cb is not None
         stalled = 0
         best_opt = np.inf
         qp_attempts: list[str] = []
@@ -451,7 +452,8 @@ class _Run:
             qlo, qup = LO - xc, UP - xc  # bounds of [d; J d]: [lb - x; cl - c], [ub - x; cu - c]
             k = self.kkt.at(g, J, lam, z, qlo, qup, mult)
             record_best(k)
-            if stepped is not None and self._report(nit, f, k, stepped, merit.mu, history):
+            if stepped is not None and reporting and \
+                    self._report(nit, f, k, stepped, merit.mu, history):
                 status = Status.CALLBACK_STOP
                 break
             if converged(k):

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.optimize import Bounds, LinearConstraint, rosen, rosen_der, rosen_hess
 
 import sqpkit
@@ -149,3 +151,32 @@ def test_qpsolvers_backend_cannot_modify_the_sqp_step_bounds(monkeypatch):
     make_backend("clarabel").solve(qp)
     np.testing.assert_array_equal(lo, before[0])
     np.testing.assert_array_equal(up, before[1])
+
+
+def _complementarity_by_definition(mult, s_lo, s_up):
+    """max |mult_i| * slack on the side mult_i acts on, 1 on an absent side (a loop)."""
+    worst = 0.0
+    for mu, lo, up in zip(mult, s_lo, s_up):
+        slack = lo if mu > 0 else up
+        worst = max(worst, abs(mu) * (1.0 if np.isinf(slack) else abs(slack)))
+    return worst
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.tuples(st.sampled_from([-2.0, -1e-9, 0.0, 1e-9, 3.0]),
+                          st.sampled_from([-np.inf, -1.0, 0.0]),
+                          st.sampled_from([0.0, 2.0, np.inf])), min_size=1, max_size=12))
+def test_kkt_complementarity_matches_its_definition(rows):
+    # each entry: a multiplier, a lower and an upper bound of v = 0 (slacks lo - v, up - v);
+    # zero multipliers on absent sides count 0, sign errors (non-zero on an absent side) whole
+    from sqpkit.kkt import KKT, complementarity
+
+    mult, lo, up = (np.array(col) for col in zip(*rows))
+    assert complementarity(mult, lo, up) == _complementarity_by_definition(mult, lo, up)
+    n = 1  # the first entry is a bound, the rest rows: the stacked multipliers give the same
+    kkt = KKT(lo[n:], up[n:], lo[:n], up[:n])
+    g, J = np.zeros(n), np.zeros((mult.size - n, n))
+    k_split = kkt.at(g, J, mult[n:], mult[:n], lo, up)
+    k_stacked = kkt.at(g, J, mult[n:], mult[:n], lo, up, mult)
+    assert k_split == k_stacked
+    assert k_split["complementarity"] == _complementarity_by_definition(mult, lo, up)
