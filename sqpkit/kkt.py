@@ -21,6 +21,15 @@ def complementarity(mult: np.ndarray, s_lo: np.ndarray, s_up: np.ndarray) -> flo
     return float(_amax(np.abs(slack, out=slack)))
 
 
+def scaled_violation(
+    c: np.ndarray, cl: np.ndarray, cu: np.ndarray, x: np.ndarray, lb: np.ndarray, ub: np.ndarray
+) -> tuple[float, float]:
+    """(max violation, max violation relative to ``max(1, |bound|)``) of rows and bounds."""
+    k = KKT(cl, cu, lb, ub)
+    v = np.concatenate((x, c))
+    return k.violation(k.lo - v, k.up - v)
+
+
 class KKT:
     """KKT residuals for fixed bounds ``cl <= c(x) <= cu``, ``lb <= x <= ub``.
 

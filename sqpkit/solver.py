@@ -42,9 +42,8 @@ _amax = np.maximum.reduce  # (without ndarray.max's Python-level wrapper: hot pa
 
 
 def _all_finite(a: np.ndarray) -> bool:
-    """``np.isfinite(a).all()``; the sum is finite only if every entry is (one reduction),
-    and the entries are checked one by one only when it is not (overflow or a non-finite)."""
-    return math.isfinite(float(np.add.reduce(a, axis=None))) or bool(np.isfinite(a).all())
+    """``np.isfinite(a).all()`` without ``ndarray.all``'s Python-level wrapper."""
+    return bool(np.logical_and.reduce(np.isfinite(a), axis=None))
 
 
 #: Ends where the best point seen is returned rather than the last iterate; "best" is the lowest

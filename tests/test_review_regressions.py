@@ -180,3 +180,16 @@ def test_kkt_complementarity_matches_its_definition(rows):
     k_stacked = kkt.at(g, J, mult[n:], mult[:n], lo, up, mult)
     assert k_split == k_stacked
     assert k_split["complementarity"] == _complementarity_by_definition(mult, lo, up)
+
+
+def test_scaled_violation_of_rows_and_bounds():
+    from sqpkit.kkt import scaled_violation
+
+    # row 2.0 above its upper bound 1.0 (relative to max(1, 1)); x = -3 below lb = -2 by 1 (/ 2)
+    worst, rel = scaled_violation(np.array([2.0]), np.array([0.0]), np.array([1.0]),
+                                  np.array([-3.0]), np.array([-2.0]), np.array([np.inf]))
+    assert (worst, rel) == (1.0, 1.0)
+    assert scaled_violation(np.array([0.5]), np.array([0.0]), np.array([1.0]),
+                            np.array([-3.0]), np.array([-4.0]), np.array([np.inf])) == (0.0, 0.0)
+    assert scaled_violation(np.zeros(0), np.zeros(0), np.zeros(0), np.array([-6.0]),
+                            np.array([-2.0]), np.array([np.inf])) == (4.0, 2.0)
