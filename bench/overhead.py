@@ -1,5 +1,6 @@
 """sqpkit's own overhead per SQP iteration, outside user functions and the QP backend (issue:
-real-time speed, item 3), on recorded DMPC local problems (n = 3 Np) and a synthetic problem.
+real-time speed, item 3), on recorded DMPC local problems (n = 3 Np) and a synthetic problem,
+with SciPy's SLSQP on the same problems as the same-run baseline.
 
     python bench/overhead.py [--repeats 200] [--out bench/results/overhead.md]
 
@@ -37,6 +38,37 @@ def measure(problem, x0, warm, solver, repeats):
     return med(per_it), med(tot), med(ev), med(qp), med(nit)
 
 
+def _timed(fn, acc):
+    def wrapped(*args):
+        t0 = time.perf_counter()
+        try:
+            return fn(*args)
+        finally:
+            acc[0] += time.perf_counter() - t0
+    return wrapped
+
+
+def measure_slsqp(lp, x0, repeats):
+    """The same-run baseline: SciPy's SLSQP (compiled) on the same problem and functions from
+    the same start; its time outside the user functions per iteration (its QP included)."""
+    from scipy.optimize import minimize
+
+    kw = lp.scipy_kwargs()
+    acc = [0.0]
+    kw["fun"], kw["jac"] = _timed(kw["fun"], acc), _timed(kw["jac"], acc)
+    kw["constraints"] = [{**c, **{k: _timed(c[k], acc) for k in ("fun", "jac") if callable(c.get(k))}}
+                         for c in kw["constraints"]]
+    kw["x0"] = x0
+    per_it, per_solve = [], []
+    for _ in range(repeats):
+        acc[0] = 0.0
+        t0 = time.perf_counter()
+        r = minimize(method="SLSQP", options={"ftol": 1e-6, "maxiter": 500}, **kw)
+        per_solve.append(time.perf_counter() - t0 - acc[0])
+        per_it.append(per_solve[-1] / max(r.nit, 1))
+    return statistics.median(per_it), statistics.median(per_solve), r.nit
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=200, help="solves per round")
@@ -45,6 +77,7 @@ def main() -> None:
     ap.add_argument("--out", default="bench/results/overhead.md")
     args = ap.parse_args()
     cases = []  # (label, problem, x0, warm start, solver)
+    baselines = {}  # label -> the local problem, for the SLSQP baseline (BFGS rows)
     for horizon in (5, 10, 20):
         cfg = dmpc.load_scenario("circle", duration=3.0, horizon=horizon,
                                  **{"noise.enabled": False})
@@ -60,9 +93,11 @@ def main() -> None:
                 lp = sim_gn.controllers[3].last_problem
             cold = solver.solve(lp.problem, lp.x0)
             x0 = cold.x + 1e-3  # a perturbed start, warm-started: several iterations
-            cases.append((f"DMPC follower, Np = {horizon} (n = {lp.n}), "
-                          f"{'Gauss-Newton' if hessian == 'exact' else 'BFGS'}",
-                          lp.problem, x0, cold, solver))
+            label = (f"DMPC follower, Np = {horizon} (n = {lp.n}), "
+                     f"{'Gauss-Newton' if hessian == 'exact' else 'BFGS'}")
+            cases.append((label, lp.problem, x0, cold, solver))
+            if hessian == "bfgs":
+                baselines[label] = (lp, x0)
     n = 30
     rng = np.random.default_rng(0)
     A = rng.standard_normal((n, n))
@@ -73,10 +108,14 @@ def main() -> None:
     cases.append(("synthetic quartic, n = 30, 30 bounds, BFGS", prob, np.zeros(n), None,
                   sqpkit.SQP()))
     rounds: dict[str, list[tuple]] = {c[0]: [] for c in cases}
+    slsqp_rounds: dict[str, list[tuple]] = {}
     for r in range(args.rounds):  # interleaved, so that a busy spell hits every problem alike
         for label, problem, x0, warm, solver in cases:
             rounds[label].append(measure(problem, x0, warm, solver, args.repeats))
             print(r + 1, label, f"{1e6 * rounds[label][-1][0]:.0f} us", flush=True)
+            if label in baselines:
+                slsqp_rounds.setdefault(label, []).append(
+                    measure_slsqp(*baselines[label], args.repeats))
     rows = []
     for label, _, _, _, _ in cases:
         per_round = sorted(rounds[label])  # by overhead per iteration: the median round
@@ -94,6 +133,22 @@ def main() -> None:
     for label, o, t, e, q, it, each in rows:
         lines.append(f"| {label} | {1e6 * o:.0f} | {', '.join(f'{v:.0f}' for v in each)} | "
                      f"{1e3 * t:.3f} | {1e3 * e:.3f} | {1e3 * q:.3f} | {it:.0f} |")
+    lines += ["", "Same-run baseline: SciPy's SLSQP (compiled core, Python wrapper; `ftol=1e-6`, "
+              "a looser stop than sqpkit's scaled KKT test, hence its fewer iterations) on the BFGS "
+              "rows' problems, same functions, same start, cold. Its QP cannot be timed apart, so "
+              "sqpkit's QP backend time is counted with its overhead here; both per-iteration "
+              "figures include each solver's fixed per-solve cost, spread over its iterations "
+              "(median round, medians over the solves):", "",
+              "| problem | sqpkit: outside user functions per iteration [us] | SLSQP: same [us] | "
+              "sqpkit per solve [ms] (iterations) | SLSQP per solve [ms] (iterations) |",
+              "|---|---|---|---|---|"]
+    for label, o, t, e, q, it, each in rows:
+        if label not in slsqp_rounds:
+            continue
+        s_it, s_solve, s_nit = sorted(slsqp_rounds[label])[len(slsqp_rounds[label]) // 2]
+        ours = o + q / max(it, 1)
+        lines.append(f"| {label} | {1e6 * ours:.0f} | {1e6 * s_it:.0f} | "
+                     f"{1e3 * (t - e):.3f} ({it:.0f}) | {1e3 * s_solve:.3f} ({s_nit}) |")
     write_markdown(args.out, lines)
 
 
