@@ -56,8 +56,8 @@ def measure_slsqp(lp, x0, repeats):
     kw = lp.scipy_kwargs()
     acc = [0.0]
     kw["fun"], kw["jac"] = _timed(kw["fun"], acc), _timed(kw["jac"], acc)
-    kw["constraints"] = [{**c, **{k: _timed(c[k], acc) for k in ("fun", "jac") if callable(c.get(k))}}
-                         for c in kw["constraints"]]
+    kw["constraints"] = [{**c, **{k: _timed(c[k], acc) for k in ("fun", "jac")
+                                  if callable(c.get(k))}} for c in kw["constraints"]]
     kw["x0"] = x0
     per_it, per_solve = [], []
     for _ in range(repeats):
@@ -133,14 +133,14 @@ def main() -> None:
     for label, o, t, e, q, it, each in rows:
         lines.append(f"| {label} | {1e6 * o:.0f} | {', '.join(f'{v:.0f}' for v in each)} | "
                      f"{1e3 * t:.3f} | {1e3 * e:.3f} | {1e3 * q:.3f} | {it:.0f} |")
-    lines += ["", "Same-run baseline: SciPy's SLSQP (compiled core, Python wrapper; `ftol=1e-6`, "
-              "a looser stop than sqpkit's scaled KKT test, hence its fewer iterations) on the BFGS "
-              "rows' problems, same functions, same start, cold. Its QP cannot be timed apart, so "
-              "sqpkit's QP backend time is counted with its overhead here; both per-iteration "
-              "figures include each solver's fixed per-solve cost, spread over its iterations "
-              "(median round, medians over the solves):", "",
-              "| problem | sqpkit: outside user functions per iteration [us] | SLSQP: same [us] | "
-              "sqpkit per solve [ms] (iterations) | SLSQP per solve [ms] (iterations) |",
+    lines += ["", ("Same-run baseline: SciPy's SLSQP (compiled core, Python wrapper; `ftol=1e-6`, "
+                   "a looser stop than sqpkit's scaled KKT test, hence its fewer iterations) on the "
+                   "BFGS rows' problems, same functions, same start, cold. Its QP cannot be timed "
+                   "apart, so sqpkit's QP backend time is counted with its overhead here; both "
+                   "per-iteration figures include each solver's fixed per-solve cost, spread over "
+                   "its iterations (median round, medians over the solves):"), "",
+              ("| problem | sqpkit: outside user functions per iteration [us] | SLSQP: same [us] | "
+               "sqpkit per solve [ms] (iterations) | SLSQP per solve [ms] (iterations) |"),
               "|---|---|---|---|---|"]
     for label, o, t, e, q, it, each in rows:
         if label not in slsqp_rounds:

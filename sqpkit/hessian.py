@@ -17,6 +17,8 @@ from typing import Literal
 
 import numpy as np
 
+from .kkt import _amax
+
 __all__ = ["HessianApproximation", "BFGS", "SR1", "convexify"]
 
 #: Powell's damping threshold: keep s^T r >= 0.2 s^T B s (N&W eq. 18.15).
@@ -28,8 +30,6 @@ TINY = 1e-280
 #: Smallest eigenvalue allowed in the QP's Hessian, relative to its largest one (and absolute).
 CONVEXIFY_REL = 1e-8
 CONVEXIFY_ABS = 1e-10
-#: ``np.maximum.reduce``: the reduction without ``ndarray.max``'s Python-level wrapper (hot path).
-_amax = np.maximum.reduce
 
 
 def convexify(H: np.ndarray, rel: float = CONVEXIFY_REL, abs_: float = CONVEXIFY_ABS) -> np.ndarray:

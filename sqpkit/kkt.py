@@ -6,7 +6,8 @@ import numpy as np
 
 __all__ = ["KKT", "kkt_residuals", "scaled_violation", "refine_multipliers", "complementarity"]
 
-# The reductions without ``ndarray.max``'s Python-level wrapper (these run every iteration).
+# The reductions without ``ndarray.max``'s Python-level wrapper (these run every iteration;
+# the solver, the QP check and BFGS use them too).
 _amax = np.maximum.reduce
 _amin = np.minimum.reduce
 
@@ -54,7 +55,7 @@ class KKT:
 
     def violation(self, dlo: np.ndarray, dup: np.ndarray) -> tuple[float, float]:
         """(max violation, max relative violation) from ``dlo = lo - v`` and ``dup = up - v``."""
-        worst = max(float(_amax(dlo)), -float(_amin(dup)), 0.0) if dlo.size else 0.0
+        worst = max(float(_amax(dlo)), -float(_amin(dup)), 0.0)
         if worst == 0.0:
             return 0.0, 0.0
         lo_scale, up_scale = self.scales
@@ -78,10 +79,10 @@ class KKT:
                 mult = np.concatenate((z, lam))
         else:
             mult = z
-        comp = complementarity(mult, dlo, dup) if mult.size else 0.0
-        stat = float(_amax(np.abs(r))) if r.size else 0.0
+        comp = complementarity(mult, dlo, dup)
+        stat = float(_amax(np.abs(r)))
         feas, feas_rel = self.violation(dlo, dup)
-        scale = max(1.0, float(_amax(np.abs(g)))) if g.size else 1.0
+        scale = max(1.0, float(_amax(np.abs(g))))
         return {
             "stationarity": stat,
             "feasibility": feas,

@@ -64,6 +64,24 @@ class ConstraintBlock:
     kind: str = "nonlinear"  # 'eq' | 'ineq' | 'linear' | 'nonlinear'
 
 
+def _bounds_from_pairs(pairs: list, n: int) -> tuple[np.ndarray, np.ndarray]:
+    lb = np.empty(n)
+    ub = np.empty(n)
+    for i, pair in enumerate(pairs):
+        try:
+            lo, hi = pair
+        except (TypeError, ValueError):
+            raise ProblemDefinitionError(f"bounds[{i}]={pair!r} is not a (lo, hi) pair.") from None
+        try:
+            lb[i] = -np.inf if lo is None else float(lo)
+            ub[i] = np.inf if hi is None else float(hi)
+        except (TypeError, ValueError):
+            raise ProblemDefinitionError(
+                f"bounds[{i}]={pair!r}: each bound must be a number, +-inf or None."
+            ) from None
+    return lb, ub
+
+
 def _normalize_bounds(bounds: Any, n: int) -> tuple[np.ndarray, np.ndarray]:
     if bounds is None:
         return np.full(n, -np.inf), np.full(n, np.inf)
@@ -90,29 +108,14 @@ def _normalize_bounds(bounds: Any, n: int) -> tuple[np.ndarray, np.ndarray]:
                 f"bounds has {len(pairs)} (lo, hi) pairs but x has {n} variables; give one pair "
                 "per variable (None or +-inf for no bound)."
             )
-        lb = np.empty(n)
-        ub = np.empty(n)
-        try:  # numbers only (the common case): one conversion; None (NaN here) takes the loop
+        try:  # numbers only (the common case): one conversion
             arr = np.array(pairs, dtype=float)
-            if arr.shape == (n, 2) and not np.isnan(arr).any():
-                lb, ub = arr[:, 0].copy(), arr[:, 1].copy()
-                pairs = []
         except (TypeError, ValueError):
-            pass
-        for i, pair in enumerate(pairs):
-            try:
-                lo, hi = pair
-            except (TypeError, ValueError):
-                raise ProblemDefinitionError(
-                    f"bounds[{i}]={pair!r} is not a (lo, hi) pair."
-                ) from None
-            try:
-                lb[i] = -np.inf if lo is None else float(lo)
-                ub[i] = np.inf if hi is None else float(hi)
-            except (TypeError, ValueError):
-                raise ProblemDefinitionError(
-                    f"bounds[{i}]={pair!r}: each bound must be a number, +-inf or None."
-                ) from None
+            arr = None
+        if arr is not None and arr.shape == (n, 2) and not np.isnan(arr).any():
+            lb, ub = arr[:, 0].copy(), arr[:, 1].copy()
+        else:  # None (NaN above), NaN, malformed pairs: one by one, with exact errors
+            lb, ub = _bounds_from_pairs(pairs, n)
     if (lb <= ub).all():  # (False for NaN too)
         return lb, ub
     if np.isnan(lb).any() or np.isnan(ub).any():

@@ -24,7 +24,7 @@ from scipy.optimize import OptimizeResult
 from .derivatives import Evaluator
 from .exceptions import ProblemDefinitionError, SQPError
 from .hessian import BFGS, SR1, HessianApproximation, convexify
-from .kkt import KKT, refine_multipliers
+from .kkt import KKT, _amax, refine_multipliers
 from .linesearch import armijo_backtracking
 from .merit import L1Merit, l1_violation
 from .problem import Problem
@@ -38,14 +38,6 @@ __all__ = ["SQP", "SQPOptions", "SQPState", "InvalidOptionError"]
 #: than RESET_ALPHA, or once when the line search fails (as SLSQP and NLPQL restart B).
 RESET_ALPHA = 1e-3
 RESET_AFTER = 5
-_amax = np.maximum.reduce  # (without ndarray.max's Python-level wrapper: hot path)
-
-
-def _all_finite(a: np.ndarray) -> bool:
-    """``np.isfinite(a).all()`` without ``ndarray.all``'s Python-level wrapper."""
-    return bool(np.logical_and.reduce(np.isfinite(a), axis=None))
-
-
 #: Ends where the best point seen is returned rather than the last iterate; "best" is the lowest
 #: objective among points with scaled violation <= NEARLY_FEASIBLE, else the least violation.
 BUDGET_EXITS = (Status.MAX_ITER, Status.MAX_TIME, Status.CALLBACK_STOP)
@@ -60,6 +52,11 @@ ELASTIC_WEIGHT_MIN = 1e2
 ELASTIC_WEIGHT_GROWTH = 10.0
 #: ... up to this value, where a stalled violation means local infeasibility.
 ELASTIC_WEIGHT_MAX = 1e10
+
+
+def _all_finite(a: np.ndarray) -> bool:
+    """``np.isfinite(a).all()`` without ``ndarray.all``'s Python-level wrapper."""
+    return bool(np.logical_and.reduce(np.isfinite(a), axis=None))
 
 
 class InvalidOptionError(SQPError, ValueError):

@@ -19,12 +19,9 @@ from typing import Any
 
 import numpy as np
 
-from ..kkt import complementarity
+from ..kkt import _amax, _amin, complementarity
 
 __all__ = ["QPData", "QPAnswer", "QPBackend", "acceptable", "check_answer"]
-
-_amax = np.maximum.reduce  # (without ndarray.max's Python-level wrapper: hot path)
-_amin = np.minimum.reduce
 
 
 @dataclass(init=False)

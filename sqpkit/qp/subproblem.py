@@ -47,7 +47,8 @@ class SubproblemResult:
     lin_violation: float = 0.0
     time: float = 0.0
     attempts: list[str] = field(default_factory=list)
-    #: ``[z; lam]`` stacked (``z`` and ``lam`` may be views of it), when the backend had it so
+    #: ``[z; lam]`` stacked (``z`` and ``lam`` may be views of it); set for a plain step (the
+    #: QP check stacks them), None for an elastic one
     mult: np.ndarray | None = None
     #: Largest violation of the QP's bounds by ``d`` (0: ``d`` is inside them exactly)
     primal_residual: float = np.inf
