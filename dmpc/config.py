@@ -55,7 +55,7 @@ SCENARIO_DIR = Path(__file__).with_name("scenarios")
 SCENARIOS: tuple[str, ...] = ("sine", "circle")
 """Names of the built-in scenarios (``dmpc/scenarios/<name>.toml``)."""
 
-HESSIANS = ("bfgs", "gauss-newton", "sr1")
+HESSIANS = ("bfgs", "gauss-newton", "exact", "sr1")
 GRADIENTS = ("analytic", "fd")
 COLLISION_MODES = ("constraint", "penalty", "off")
 EXCHANGES = ("synchronous", "gauss-seidel")
@@ -465,7 +465,8 @@ class SolverConfig(_Section):
         QP backend name (None: sqpkit's default).
     hessian : str
         ``'bfgs'`` (the paper), ``'gauss-newton'`` (exact for the sum of squares up to the
-        rollout curvature) or ``'sr1'``.
+        rollout curvature), ``'exact'`` (the exact Hessian of the Lagrangian, rollout and
+        collision curvature included: Newton's method) or ``'sr1'``.
     gradient : str
         ``'analytic'`` (adjoint, default) or ``'fd'`` (forward differences, eq. 25).
     tol : float

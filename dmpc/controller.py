@@ -37,6 +37,10 @@ __all__ = [
 ]
 
 
+#: dmpc Hessian choices that hand sqpkit a Hessian callable (``SQP(hessian='exact')``).
+EXACT_HESSIANS = ("gauss-newton", "exact")
+
+
 class LocalSolver(Protocol):
     """What the controller needs from a local solver."""
 
@@ -51,9 +55,9 @@ class SqpkitLocalSolver:
     ----------
     qp_solver : str or None
         sqpkit QP backend name (None: sqpkit's default).
-    hessian : {'bfgs', 'sr1', 'gauss-newton'}
-        ``'gauss-newton'`` runs sqpkit with ``hessian='exact'`` on the problem's Gauss-Newton
-        Hessian (the local problem then carries ``hess`` and zero constraint curvature).
+    hessian : {'bfgs', 'sr1', 'gauss-newton', 'exact'}
+        ``'gauss-newton'`` and ``'exact'`` run sqpkit with ``hessian='exact'`` on the problem's
+        Gauss-Newton Hessian (with zero constraint curvature) or its exact Hessians.
     tol : float
         KKT tolerance.
     max_iter : int
@@ -79,13 +83,13 @@ class SqpkitLocalSolver:
         opts.update(tol=tol, max_iter=max_iter, max_time=max_time)
         self.sqp = sqpkit.SQP(
             qp_solver=qp_solver,
-            hessian="exact" if hessian == "gauss-newton" else hessian,
+            hessian="exact" if hessian in EXACT_HESSIANS else hessian,
             **opts,
         )
 
     def solve(self, lp: LocalProblem, warm_start: Any = None) -> Any:
         """Solve ``lp`` from ``lp.x0``, warm-started from a previous ``SQPResult``."""
-        if warm_start is None and self.hessian != "gauss-newton" and \
+        if warm_start is None and self.hessian not in EXACT_HESSIANS and \
                 self.quasi_newton_init == "gauss-newton":
             warm_start = self.seed(lp)
         return self.sqp.solve(lp.problem, lp.x0, warm_start=warm_start)

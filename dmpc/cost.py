@@ -257,7 +257,8 @@ class LocalCost:
                 g = (-2.0 * self.penalty_weight) * viol[act] * nrm
                 np.add.at(gX[:, 0], k[act], g.real)
                 np.add.at(gX[:, 1], k[act], g.imag)
-                pen = (k[act], np.stack((nrm.real, nrm.imag), axis=1))
+                # (rows, unit directions, (d_safe - r) / r): for the Hessians
+                pen = (k[act], np.stack((nrm.real, nrm.imag), axis=1), viol[act] / dist[act])
         self._f, self._gX, self._pen, self._gkey = f, gX, pen, key
         return f, gX, pen
 
@@ -326,10 +327,87 @@ class LocalCost:
         if self.others is not None:
             _, _, pen = self._state_terms(x)
             if pen is not None:
-                k, nrm = pen
+                k, nrm, _ = pen
                 Jr = nrm[:, 0:1] * S[k, 0, :] + nrm[:, 1:2] * S[k, 1, :]
                 H += (2.0 * self.penalty_weight) * (Jr.T @ Jr)
         return H
+
+    # ------------------------------------------------------------------ exact Hessian
+    def hess(self, x) -> np.ndarray:
+        """Exact Hessian ``d2J/dU2``, shape (n, n): the Gauss-Newton matrix plus the curvature of
+        the rollout weighted by the position gradient (see :func:`_rollout_curvature`), and, for
+        the collision penalty, the curvature of the distance. The heading wrap is piecewise
+        linear (no curvature); the heading is linear in the turn rates.
+        """
+        H = self.hess_gn(x)
+        _, gX, pen = self._state_terms(x)
+        ev = self.rollout._ev
+        H += _rollout_curvature(gX[1:, 0] + 1j * gX[1:, 1], ev.E, ev.z, self.rollout.Ts)  # type: ignore[union-attr]
+        if pen is not None:
+            # d2/dp2 of w (d_safe - r)^2 with r = |p - o|: 2w (n n^T - (d_safe - r)/r (I - n n^T))
+            k, nrm, s = pen
+            S = self.rollout.sensitivity(x)
+            Jt = -nrm[:, 1:2] * S[k, 0, :] + nrm[:, 0:1] * S[k, 1, :]  # tangential rows
+            H -= (2.0 * self.penalty_weight) * ((s[:, None] * Jt).T @ Jt)
+        return H
+
+
+def _rollout_curvature(g: np.ndarray, E: np.ndarray, z: np.ndarray, Ts: float) -> np.ndarray:
+    """``sum_k Re(conj(g_k) d2z_k/dU2)``: the curvature of the rollout weighted by the position
+    gradient ``g_k = dphi/dx_k + i dphi/dy_k`` (k = 1..Np, shape (Np,)), shape (n, n).
+
+    With ``G_m = sum_{k>m} g_k`` and ``Om_m = sum_{k>m} conj(g_k) (z_k - z_{m+1})`` (the reverse
+    sums of the adjoint gradient), the only nonzero second derivatives are (j < m for the first
+    two, q = max(j, m) for the third)::
+
+        d2/dvx_m domega_j = -Ts Im(conj(G_m) E_m)
+        d2/dvy_m domega_j = -Ts Re(conj(G_m) E_m)
+        d2/domega_m domega_j = -Ts^2 Re(Om_q)
+
+    as ``z`` is linear in the velocities and the heading linear in the turn rates.
+    """
+    Np = E.size
+    A = np.empty((Np, 2), dtype=complex)
+    A[:, 0] = g
+    A[:, 1] = np.conj(g) * z[1:]
+    C = np.cumsum(A[::-1], axis=0)[::-1]
+    cG = np.conj(C[:, 0])
+    P = cG * E
+    om = (-Ts * Ts) * (C[:, 1] - cG * z[1:]).real
+    H = np.zeros((Np, 3, Np, 3))
+    L = _lower(Np)
+    H[:, 0, :, 2] = (-Ts * P.imag)[:, None] * L
+    H[:, 1, :, 2] = (-Ts * P.real)[:, None] * L
+    H[:, 2, :, 2] = om[_qmax(Np)]
+    H = H.reshape(3 * Np, 3 * Np)
+    H[2::3, 0::3] = H[0::3, 2::3].T
+    H[2::3, 1::3] = H[1::3, 2::3].T
+    return H
+
+
+_LOWER: dict = {}
+_QMAX: dict = {}
+
+
+def _lower(Np: int) -> np.ndarray:
+    """``L[m, j] = 1.0 if j < m`` (cached per Np)."""
+    L = _LOWER.get(Np)
+    if L is None:
+        L = np.tril(np.ones((Np, Np)), -1)
+        L.setflags(write=False)
+        _LOWER[Np] = L
+    return L
+
+
+def _qmax(Np: int) -> np.ndarray:
+    """``Q[m, j] = max(m, j)`` (cached per Np)."""
+    Q = _QMAX.get(Np)
+    if Q is None:
+        r = np.arange(Np)
+        Q = np.maximum(r[:, None], r[None, :])
+        Q.setflags(write=False)
+        _QMAX[Np] = Q
+    return Q
 
 
 class CollisionConstraint:
@@ -384,6 +462,20 @@ class CollisionConstraint:
         J[:, :, 2] = -self.rollout.Ts * Q.imag
         J *= 2.0
         return J.reshape(self.m, -1)
+
+    def hess(self, x, v) -> np.ndarray:
+        """Exact ``sum_i v_i d2c_i/dU2``, shape (n, n) (scipy's ``hess(x, v)`` convention):
+        ``2 sum_i v_i S_i^T S_i`` over the rows' position sensitivities plus the curvature of
+        the rollout weighted by ``2 v_i (z_k - p_hat_j(k))``."""
+        ev = self.rollout.at(x)
+        v = np.asarray(v, dtype=float)
+        g = np.zeros(self.rollout.Np, dtype=complex)
+        np.add.at(g, self.steps - 1, (2.0 * v) * (ev.z[self.steps] - self._oc))
+        H = _rollout_curvature(g, ev.E, ev.z, self.rollout.Ts)
+        Sp = self.rollout.sensitivity(x)[self.steps, :2, :]  # (m, 2, n)
+        H += ((2.0 * v)[:, None, None] * Sp).reshape(-1, self.rollout.n).T @ \
+            Sp.reshape(-1, self.rollout.n)
+        return H
 
     def hess_zero(self, x, v) -> np.ndarray:
         """Zero constraint curvature (Gauss-Newton ignores it), shape (n, n)."""

@@ -119,7 +119,9 @@ class LocalProblem:
 
     @property
     def hess(self):
-        """Objective Hessian callable (Gauss-Newton) or None (quasi-Newton in the SQP)."""
+        """Objective Hessian callable (exact or Gauss-Newton) or None (quasi-Newton in the SQP)."""
+        if self.hessian == "exact":
+            return self.cost.hess
         return self.cost.hess_gn if self.hessian == "gauss-newton" else None
 
     @property
@@ -138,6 +140,8 @@ class LocalProblem:
         }
         if self.hessian == "gauss-newton":
             con["hess"] = self.collision.hess_zero  # Gauss-Newton ignores constraint curvature
+        elif self.hessian == "exact":
+            con["hess"] = self.collision.hess
         return [con]
 
     @property
@@ -292,9 +296,10 @@ def build_local_problem(
         Slack in [m] of the activation radius.
     gradient : {'analytic', 'fd'}
         Adjoint gradient (default) or sqpkit's forward differences (the paper's eq. 25).
-    hessian : {'bfgs', 'sr1', 'gauss-newton'}
+    hessian : {'bfgs', 'sr1', 'gauss-newton', 'exact'}
         ``'gauss-newton'`` gives the objective Hessian ``2 J_r^T J_r`` and zero constraint
-        curvature; otherwise no Hessian is given and the SQP's quasi-Newton update is used.
+        curvature, ``'exact'`` the exact Hessians of the objective and of the collision rows;
+        otherwise no Hessian is given and the SQP's quasi-Newton update is used.
 
     Returns
     -------

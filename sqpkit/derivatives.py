@@ -322,6 +322,8 @@ class Evaluator:
         return H
 
     def _as_matrix(self, H: Any, which: str) -> np.ndarray:
+        if type(H) is np.ndarray and H.dtype == np.float64 and H.shape == (self.n, self.n):
+            return H  # the common case
         if sp.issparse(H):
             H = H.toarray()
         H = np.asarray(H, dtype=float)

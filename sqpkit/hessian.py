@@ -16,6 +16,7 @@ import math
 from typing import Literal
 
 import numpy as np
+from scipy.linalg.lapack import dpotrf
 
 from .kkt import _amax
 
@@ -39,16 +40,16 @@ def convexify(H: np.ndarray, rel: float = CONVEXIFY_REL, abs_: float = CONVEXIFY
     (the absolute-value modification, N&W section 3.4); when ``H`` is already positive definite
     beyond ``delta`` it is returned unchanged (a Cholesky test avoids the eigendecomposition).
     """
-    H = 0.5 * (H + H.T)
-    diag = np.abs(H.diagonal())
-    delta = max(abs_, rel * float(diag.max())) if H.size else abs_
+    H = H + H.T
+    H *= 0.5
+    diag = H.diagonal()
+    delta = max(abs_, rel * float(_amax(np.abs(diag)))) if H.size else abs_
     shifted = H.copy()
     shifted.flat[:: H.shape[0] + 1] -= delta
-    try:
-        np.linalg.cholesky(shifted)
+    # Cholesky factorisation (LAPACK's potrf, as np.linalg.cholesky, read by its info flag):
+    # info == 0 means positive definite beyond delta
+    if dpotrf(shifted, lower=1, clean=0, overwrite_a=1)[1] == 0:
         return H
-    except np.linalg.LinAlgError:
-        pass
     w, V = np.linalg.eigh(H)
     delta = max(abs_, rel * float(np.max(np.abs(w))))
     w = np.maximum(np.abs(w), delta)

@@ -468,7 +468,7 @@ class _Run:
             # -- QP subproblem -----------------------------------------------------------------
             if self.hess is None:
                 H = ev.hess_lagrangian(x, lam)
-                if not np.isfinite(H).all():
+                if not _all_finite(H):
                     if nit == 0:
                         raise ProblemDefinitionError(
                             "hess (Hessian of the Lagrangian) is not finite at x0; check hess and "

@@ -1,5 +1,5 @@
 """Local cost (eqs. 13/22): value against a loop over eq. (13), adjoint gradient and collision
-Jacobian against finite differences, Gauss-Newton Hessian, caching."""
+Jacobian against finite differences, Gauss-Newton and exact Hessians, caching."""
 
 import numpy as np
 import pytest
@@ -135,6 +135,44 @@ def test_gauss_newton_structure_away_from_the_solution():
     H = 2 * sum(S[k].T @ Wsum[k] @ S[k] for k in range(lp.horizon + 1))
     H += 2 * np.kron(np.eye(lp.horizon), R)
     np.testing.assert_allclose(lp.cost.hess_gn(x), H, atol=1e-12)
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(1, 12), st.sampled_from(["constraint", "penalty"]))
+def test_exact_hessian_matches_finite_differences_of_the_gradient(seed, Np, collision):
+    rng = np.random.default_rng(seed)
+    lp = _random_problem(rng, Np=Np, collision=collision, penalty_weight=100.0, hessian="exact")
+    x = rng.uniform(-1.5, 1.5, size=lp.n)
+    H = lp.cost.hess(x)
+    Hfd = _fd_grad(lp.cost.jac, x)
+    np.testing.assert_allclose(H, Hfd, rtol=1e-5, atol=1e-6 * max(1.0, np.abs(Hfd).max()))
+    np.testing.assert_allclose(H, H.T, rtol=0, atol=1e-12 * max(1.0, np.abs(H).max()))
+    if lp.collision is not None:  # sum_i v_i hess c_i against differences of v^T J
+        v = rng.normal(size=lp.collision.m)
+        Hc = lp.collision.hess(x, v)
+        Hcfd = _fd_grad(lambda y: v @ lp.collision.jac(y), x)
+        np.testing.assert_allclose(Hc, Hcfd, rtol=1e-5, atol=1e-6 * max(1.0, np.abs(Hcfd).max()))
+
+
+def test_exact_hessian_differs_from_gauss_newton_by_the_rollout_curvature():
+    """Away from zero residual the rollout's curvature matters (it is what Gauss-Newton drops);
+    with full weight matrices the exact Hessian still matches the differences."""
+    rng = np.random.default_rng(9)
+    A = rng.normal(size=(3, 3))
+    full = {"Q": A @ A.T, "Qc": QC + 0.05, "R": R + 0.01, "Qf": 5 * A @ A.T}
+    lp = _random_problem(rng, weights=full, collision="off", hessian="exact")
+    x = rng.uniform(-1, 1, size=lp.n)
+    Hfd = _fd_grad(lp.cost.jac, x)
+    np.testing.assert_allclose(lp.cost.hess(x), Hfd, rtol=1e-5, atol=1e-6 * np.abs(Hfd).max())
+    assert np.abs(lp.cost.hess_gn(x) - Hfd).max() > 1e-2 * np.abs(Hfd).max()
+
+
+def test_exact_hessian_is_handed_to_sqpkit_with_the_constraint_curvature():
+    rng = np.random.default_rng(10)
+    lp = _random_problem(rng, hessian="exact")
+    assert lp.hess == lp.cost.hess
+    assert lp.constraints[0]["hess"] == lp.collision.hess
+    assert lp.problem.has_hessian
 
 
 def test_heading_errors_are_wrapped():

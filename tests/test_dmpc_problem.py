@@ -70,7 +70,8 @@ def test_sqpkit_matches_slsqp_on_a_local_problem(follower_problem):
 
 
 @pytest.mark.parametrize("hessian, gradient", [("gauss-newton", "analytic"), ("bfgs", "fd"),
-                                               ("sr1", "analytic"), ("gauss-newton", "fd")])
+                                               ("sr1", "analytic"), ("gauss-newton", "fd"),
+                                               ("exact", "analytic"), ("exact", "fd")])
 def test_derivative_options_reach_the_same_optimum(follower_problem, hessian, gradient):
     lp0 = follower_problem
     lp = build_local_problem(
@@ -79,7 +80,7 @@ def test_derivative_options_reach_the_same_optimum(follower_problem, hessian, gr
         neighbour_predictions=lp0.neighbour_predictions, consensus_offsets=lp0.consensus_offsets,
         hessian=hessian, gradient=gradient,
     )
-    assert (lp.hess is not None) == (hessian == "gauss-newton")
+    assert (lp.hess is not None) == (hessian in ("gauss-newton", "exact"))
     assert (lp.jac == "2-point") == (gradient == "fd")
     # forward differences are accurate to ~sqrt(eps): ask for a tolerance they can reach
     solver = dmpc.SqpkitLocalSolver(hessian=hessian, tol=1e-8 if gradient == "analytic" else 1e-5,

@@ -194,6 +194,7 @@ def test_slsqp_behind_the_same_interface():
 
 @pytest.mark.parametrize("changes", [
     {"solver.hessian": "gauss-newton"},
+    {"solver.hessian": "exact"},
     {"solver.hessian": "sr1"},
     {"solver.gradient": "fd", "solver.tol": 1e-5},
     {"solver.quasi_newton_init": "identity"},
@@ -244,3 +245,15 @@ def test_closed_loop_on_every_qp_backend(backend):
     assert res.metrics["failures"] <= 0.02 * res.metrics["steps"] * len(res.metrics["formation_rms"])
     err = res.formation_error
     assert err[-1, 1:].max() < 0.5 * err[0, 1:].max()
+
+
+def test_exact_hessian_takes_fewer_sqp_iterations_than_gauss_newton():
+    """Newton's method on the exact Hessian converges quadratically: fewer iterations per step
+    than Gauss-Newton (linear, it drops the rollout curvature), the same closed loop."""
+    cfg = dmpc.load_scenario("circle", duration=4.0)
+    gn = dmpc.run(cfg.replace(**{"solver.hessian": "gauss-newton"}))
+    ex = dmpc.run(cfg.replace(**{"solver.hessian": "exact"}))
+    assert gn.metrics["failures"] == ex.metrics["failures"] == 0
+    it_gn, it_ex = gn.sqp_iterations[:, 1:].mean(), ex.sqp_iterations[:, 1:].mean()
+    assert it_ex < it_gn - 0.4, (it_ex, it_gn)
+    np.testing.assert_allclose(ex.states, gn.states, atol=1e-5)
