@@ -81,7 +81,7 @@ class _Cold:
 def closed_loop_config(spec: SolverSpec, cfg: Any) -> Any:
     """The scenario with the solver section matching ``spec`` (derivatives of the local
     problem, QP backend)."""
-    hessian = "gauss-newton" if spec.hessian == "gn" else "bfgs"
+    hessian = {"gn": "gauss-newton", "exact": "exact"}.get(spec.hessian, "bfgs")
     gradient = "fd" if spec.gradient == "2-point" else "analytic"
     changes: dict[str, Any] = {"solver.gradient": gradient}
     if spec.family == "sqpkit":

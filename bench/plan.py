@@ -33,6 +33,7 @@ _DMPC_CORE = ["sqpkit-daqp-an-bfgs-warm", "sqpkit-daqp-an-bfgs", "sqpkit-daqp-an
 _SCALED = ["sqpkit-daqp-an-bfgs-warm", "sqpkit-daqp-an-gn-warm", "slsqp-an", "ipopt-exact-warm",
            "sqpmethod-gn-warm"]
 _CLOSED_KEY = ["sqpkit-daqp-an-bfgs-warm", "sqpkit-daqp-an-bfgs", "sqpkit-daqp-an-gn-warm",
+               "sqpkit-daqp-an-exact-warm",
                "sqpkit-daqp-fd-bfgs-warm", "slsqp-fd", "slsqp-an", "ipopt-exact-warm",
                "sqpmethod-gn-warm"]
 

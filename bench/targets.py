@@ -28,6 +28,7 @@ pin_threads(1)  # before NumPy is imported (by dmpc and the solvers)
 CONFIGS = [
     ("sqpkit, DAQP, BFGS, warm (default)", "sqpkit-daqp-an-bfgs-warm"),
     ("sqpkit, DAQP, Gauss-Newton, warm", "sqpkit-daqp-an-gn-warm"),
+    ("sqpkit, DAQP, exact Hessian (Newton), warm", "sqpkit-daqp-an-exact-warm"),
     ("SLSQP, forward differences (paper)", "slsqp-fd"),
     ("SLSQP, same analytic gradient", "slsqp-an"),
     ("CasADi sqpmethod, Gauss-Newton, qrqp, parametric, warm", "sqpmethod-gn-warm"),

@@ -105,6 +105,18 @@ def test_gauss_newton_hess_lag_matches_dmpc():
 
 
 # ---------------------------------------------------------------------- measurements
+@pytest.mark.parametrize("name, hessian", [("sqpkit-daqp-an-bfgs-warm", "bfgs"),
+                                           ("sqpkit-daqp-an-gn-warm", "gauss-newton"),
+                                           ("sqpkit-daqp-an-exact-warm", "exact")])
+def test_closed_loop_runs_the_configurations_hessian(name, hessian):
+    import dmpc
+    from bench.closed_loop import closed_loop_config
+    from bench.solvers import all_specs
+
+    cfg = closed_loop_config(all_specs()[name], dmpc.load_scenario("circle"))
+    assert cfg.solver.hessian == hessian
+
+
 def test_kkt_residual_and_violation_on_known_optimum():
     from sqpkit import testing
 
