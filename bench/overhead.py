@@ -84,17 +84,16 @@ def main() -> None:
         sim = dmpc.Simulation(cfg)
         sim.run()
         lp = sim.controllers[3].last_problem  # a follower in steady state
-        for hessian in ("bfgs", "exact"):
-            solver = sqpkit.SQP(hessian=hessian)
-            if hessian == "exact":
-                cfg_gn = cfg.replace(**{"solver.hessian": "gauss-newton"})
-                sim_gn = dmpc.Simulation(cfg_gn)
-                sim_gn.run()
-                lp = sim_gn.controllers[3].last_problem
+        for hessian, name in (("bfgs", "BFGS"), ("gauss-newton", "Gauss-Newton"),
+                              ("exact", "exact Hessian (Newton)")):
+            solver = sqpkit.SQP(hessian="bfgs" if hessian == "bfgs" else "exact")
+            if hessian != "bfgs":  # the same follower, its problem carrying this Hessian
+                sim_h = dmpc.Simulation(cfg.replace(**{"solver.hessian": hessian}))
+                sim_h.run()
+                lp = sim_h.controllers[3].last_problem
             cold = solver.solve(lp.problem, lp.x0)
             x0 = cold.x + 1e-3  # a perturbed start, warm-started: several iterations
-            label = (f"DMPC follower, Np = {horizon} (n = {lp.n}), "
-                     f"{'Gauss-Newton' if hessian == 'exact' else 'BFGS'}")
+            label = f"DMPC follower, Np = {horizon} (n = {lp.n}), {name}"
             cases.append((label, lp.problem, x0, cold, solver))
             if hessian == "bfgs":
                 baselines[label] = (lp, x0)

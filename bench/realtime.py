@@ -24,11 +24,14 @@ from bench.summary import write_markdown  # noqa: E402
 
 CONFIGS = [
     ("full convergence (tol 1e-6)", {}),
+    ("full convergence, exact Hessian (Newton)", {"solver.hessian": "exact"}),
     ("real-time, 1 iteration", {"solver.max_iter": 1, "solver.real_time": True}),
     ("real-time, 2 iterations", {"solver.max_iter": 2, "solver.real_time": True}),
     ("real-time, 3 iterations", {"solver.max_iter": 3, "solver.real_time": True}),
     ("real-time, 1 iteration, Gauss-Newton",
      {"solver.max_iter": 1, "solver.real_time": True, "solver.hessian": "gauss-newton"}),
+    ("real-time, 1 iteration, exact Hessian (Newton)",
+     {"solver.max_iter": 1, "solver.real_time": True, "solver.hessian": "exact"}),
     ("time budget 0.5 ms", {"solver.max_time": 5e-4, "solver.real_time": True}),
 ]
 
