@@ -1,5 +1,5 @@
-"""The local DMPC cost (paper eqs. 13, 16, 22), its adjoint gradient and Gauss-Newton Hessian,
-and the collision-avoidance constraint, all evaluated through the closed-form rollout.
+"""The local DMPC cost (paper eqs. 13, 16, 22), its adjoint gradient, Gauss-Newton and exact
+Hessians, and the collision-avoidance constraint, all evaluated through the closed-form rollout.
 
 Decision variable: the input sequence ``U = [u(0), ..., u(Np-1)]`` flattened row-major,
 ``x = U.ravel()`` of length ``n = 3 Np`` (``u = [vx [m/s], vy [m/s], omega [rad/s]]``).
@@ -341,8 +341,8 @@ class LocalCost:
         """
         H = self.hess_gn(x)
         _, gX, pen = self._state_terms(x)
-        ev = self.rollout._ev
-        H += _rollout_curvature(gX[1:, 0] + 1j * gX[1:, 1], ev.E, ev.z, self.rollout.Ts)  # type: ignore[union-attr]
+        ev = self.rollout.at(x)  # (cached)
+        H += _rollout_curvature(gX[1:, 0] + 1j * gX[1:, 1], ev.E, ev.z, self.rollout.Ts)
         if pen is not None:
             # d2/dp2 of w (d_safe - r)^2 with r = |p - o|: 2w (n n^T - (d_safe - r)/r (I - n n^T))
             k, nrm, s = pen
