@@ -126,7 +126,14 @@ class LocalProblem:
 
     @property
     def bounds(self) -> list[tuple[float, float]]:
+        """The input bounds as ``(lo, hi)`` pairs, one per variable."""
         return list(zip(self.lb.tolist(), self.ub.tolist()))
+
+    @property
+    def box(self):
+        """The input bounds as ``scipy.optimize.Bounds``, shared by the local problems with the
+        same bounds (what both sqpkit and SLSQP are given: neither then converts pairs)."""
+        return _box(self.lb, self.ub)
 
     @property
     def constraints(self) -> list[dict]:
@@ -155,7 +162,7 @@ class LocalProblem:
                 self.n,
                 jac=self.jac,
                 hess=self.hess,
-                bounds=self.bounds,
+                bounds=self.box,
                 constraints=self.constraints,
             )
         return self._problem
@@ -190,9 +197,29 @@ class LocalProblem:
             "fun": self.cost.fun,
             "x0": self.x0.copy(),
             "jac": self.cost.jac if self.gradient == "analytic" else None,
-            "bounds": self.bounds,
+            "bounds": self.box,
             "constraints": cons,
         }
+
+
+_BOXES: dict = {}
+
+
+def _box(lb: np.ndarray, ub: np.ndarray):
+    """``Bounds(lb, ub)``, one object per distinct pair (the solvers copy what they keep)."""
+    key = (lb.tobytes(), ub.tobytes())
+    box = _BOXES.get(key)
+    if box is None:
+        from scipy.optimize import Bounds
+
+        lo, hi = lb.copy(), ub.copy()
+        lo.setflags(write=False)
+        hi.setflags(write=False)
+        box = Bounds(lo, hi)
+        if len(_BOXES) > 64:
+            _BOXES.clear()
+        _BOXES[key] = box
+    return box
 
 
 def collision_rows(

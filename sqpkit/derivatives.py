@@ -150,7 +150,7 @@ class Evaluator:
         self.cu = np.concatenate(ups) if ups else np.zeros(0)
         # lb > ub, NaN (the comparison fails), or a bound at the wrong infinity
         bad = ~(self.cl <= self.cu) | (self.cl == np.inf) | (self.cu == -np.inf)
-        if bad.any():
+        if np.logical_or.reduce(bad):
             i = int(np.flatnonzero(bad)[0])
             raise ProblemDefinitionError(
                 f"constraint bounds: lb={self.cl[i]}, ub={self.cu[i]} at stacked row {i} "

@@ -26,7 +26,7 @@ def l1_violation(c: np.ndarray, cl: np.ndarray, cu: np.ndarray) -> float:
     """``sum_i max(0, cl_i - c_i, c_i - cu_i)``."""
     if c.size == 0:
         return 0.0
-    return float(np.maximum(np.maximum(cl - c, c - cu), 0.0).sum())
+    return float(np.add.reduce(np.maximum(np.maximum(cl - c, c - cu), 0.0)))
 
 
 class L1Merit:

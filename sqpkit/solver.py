@@ -317,7 +317,7 @@ class _Run:
         self.t0 = time.perf_counter()
         x = problem.check_x0(x0)
         lb, ub = problem.lb, problem.ub
-        if (x < lb).any() or (x > ub).any():
+        if not (np.logical_and.reduce(x >= lb) and np.logical_and.reduce(x <= ub)):
             bad = np.flatnonzero((x < lb) | (x > ub))
             warnings.warn(
                 f"x0 is outside the bounds at indices {bad.tolist()[:10]}; it was moved inside.",
