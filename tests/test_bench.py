@@ -268,3 +268,32 @@ def test_every_record_value_is_json_plain(quick_runs):
     for r in read_run(serial)["records"]:
         for k, v in r.items():
             assert not (isinstance(v, float) and not math.isfinite(v)), k
+
+
+def test_compare_runs_both_trees_side_by_side(tmp_path):
+    """bench/compare.py against HEAD: a worktree is made and removed, both trees run the same
+    closed loop (the same iterations when the checkout is clean)."""
+    import subprocess
+    import sys
+
+    from bench.environment import REPO_ROOT
+
+    try:
+        git = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+                             cwd=REPO_ROOT, capture_output=True, text=True)
+    except FileNotFoundError:
+        pytest.skip("git is not installed")
+    if git.returncode != 0:
+        pytest.skip("not a git checkout")
+    before = subprocess.run(["git", "worktree", "list"], cwd=REPO_ROOT, capture_output=True,
+                            text=True).stdout
+    out = tmp_path / "compare.md"
+    subprocess.run([sys.executable, "bench/compare.py", "HEAD", "--repeats", "1", "--duration",
+                    "0.5", "--out", str(out)], cwd=REPO_ROOT, check=True, capture_output=True)
+    text = out.read_text()
+    assert "| `HEAD` (" in text and "| checkout (" in text and "Before / after: **" in text
+    if not git.stdout.strip():
+        assert "Same iterations and RMS in both trees" in text
+    after = subprocess.run(["git", "worktree", "list"], cwd=REPO_ROOT, capture_output=True,
+                           text=True).stdout
+    assert after == before  # the temporary worktree is gone
