@@ -17,14 +17,20 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import statistics
 import subprocess
 import sys
 import tempfile
 import time
+import warnings
 from pathlib import Path
 
-from bench.environment import REPO_ROOT, THREAD_VARS, describe
+#: The checkout this script belongs to (not whichever ``bench`` an installed package points to).
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from bench.environment import THREAD_VARS, describe  # noqa: E402
 
 #: Runs in the child process; argv: tree, scenario changes (JSON). Prints one JSON record.
 _CHILD = r"""
@@ -41,7 +47,8 @@ m = res.metrics
 print(json.dumps({"t_solve_median": float(np.median(res.solve_time)),
                   "nit_mean": float(np.mean(res.sqp_iterations)),
                   "formation_rms": float(np.mean(list(m["formation_rms"].values()))),
-                  "failures": int(m["failures"])}))
+                  "failures": int(m["failures"]), "seed": int(cfg.seed),
+                  "noise": bool(cfg.noise.enabled)}))
 """
 
 
@@ -55,8 +62,12 @@ def _run(tree: Path, changes: dict) -> dict:
 
 
 def _git(*args: str) -> str:
-    return subprocess.run(["git", *args], cwd=REPO_ROOT, check=True, capture_output=True,
+    return subprocess.run(["git", *args], cwd=ROOT, check=True, capture_output=True,
                           text=True).stdout.strip()
+
+
+def _sigterm(signum: int, frame: object) -> None:
+    raise SystemExit(128 + signum)  # so that the worktree is removed and the child killed
 
 
 def main() -> None:
@@ -78,7 +89,8 @@ def main() -> None:
         changes["solver.hessian"] = args.hessian
     commit = _git("rev-parse", "--verify", f"{args.rev}^{{commit}}")
     head = _git("rev-parse", "HEAD")
-    dirty = bool(_git("status", "--porcelain", "--untracked-files=no"))
+    dirty = bool(_git("status", "--porcelain"))  # (untracked files too: they may be imported)
+    signal.signal(signal.SIGTERM, _sigterm)
     trees = {}
     runs: dict[str, list[dict]] = {"before": [], "after": []}
     t0 = time.perf_counter()
@@ -86,7 +98,7 @@ def main() -> None:
         wt = Path(tmp) / "rev"
         _git("worktree", "add", "--detach", str(wt), commit)
         try:
-            trees = {"before": wt, "after": REPO_ROOT}
+            trees = {"before": wt, "after": ROOT}
             for r in range(args.repeats):
                 order = ("before", "after") if r % 2 == 0 else ("after", "before")
                 for side in order:
@@ -96,14 +108,18 @@ def main() -> None:
                           f"{rec['nit_mean']:.3f} it, RMS {1e3 * rec['formation_rms']:.2f} mm",
                           flush=True)
         finally:
-            _git("worktree", "remove", "--force", str(wt))
+            try:
+                _git("worktree", "remove", "--force", str(wt))
+            except subprocess.CalledProcessError as err:  # (do not hide the original error)
+                warnings.warn(f"could not remove the worktree {wt}: {err.stderr}", stacklevel=1)
     wall = time.perf_counter() - t0
     med = statistics.median
     summ = {s: (med(x["t_solve_median"] for x in rr), rr) for s, rr in runs.items()}
     env = describe()
     mach, vers = env["machine"], env["packages"]
     label = {"before": f"`{args.rev}` ({commit[:12]})",
-             "after": f"checkout ({head[:12]}{', with uncommitted changes' if dirty else ''})"}
+             "after": f"checkout ({head[:12]}"
+                      f"{', with uncommitted or untracked files' if dirty else ''})"}
     lines = [
         "# Before/after: the default DMPC closed loop, two revisions side by side",
         "",
@@ -114,8 +130,9 @@ def main() -> None:
         f"* **Machine:** {mach['cpu']} ({mach['cpu_logical']} logical CPUs; shared and noisy), "
         f"Python {env['python']['version']}, BLAS threads pinned to 1; numpy {vers.get('numpy')}, "
         f"scipy {vers.get('scipy')}, daqp {vers.get('daqp')}",
-        f"* **Scenario:** `circle`{', ' + json.dumps(changes) if changes else ''} (noise on, "
-        "seed 0), all robots; rounds alternate which tree runs first",
+        f"* **Scenario:** `circle`{', ' + json.dumps(changes) if changes else ''} (noise "
+        f"{'on' if runs['after'][0]['noise'] else 'off'}, seed {runs['after'][0]['seed']}), "
+        "all robots; rounds alternate which tree runs first",
         "",
         "| tree | solve median [ms] | run medians [ms] | SQP it. (mean) | formation RMS [mm] "
         "| fallbacks |",
@@ -128,16 +145,15 @@ def main() -> None:
                      + f" | {rr[0]['nit_mean']:.3f} | {1e3 * rr[0]['formation_rms']:.2f} | "
                      f"{max(x['failures'] for x in rr)} |")
     ratio = summ["before"][0] / summ["after"][0]
-    same = all(abs(a["nit_mean"] - runs["after"][0]["nit_mean"]) < 1e-12 and
-               abs(a["formation_rms"] - runs["after"][0]["formation_rms"]) < 1e-12
-               for a in runs["before"])
+    same = len({(x["nit_mean"], x["formation_rms"], x["failures"])
+                for rr in runs.values() for x in rr}) == 1
     per_round = [b["t_solve_median"] / a["t_solve_median"]
                  for b, a in zip(runs["before"], runs["after"])]
     lines += ["", f"Before / after: **{ratio:.3f}x** (per round: "
               + ", ".join(f"{x:.3f}" for x in per_round) + "). "
-              + ("Same iterations and RMS in both trees: the ratio is speed only."
-                 if same else "The trees' iterations or RMS differ: they did not compute the "
-                 "same closed loop, so the ratio mixes speed and algorithm.")]
+              + ("Same iterations, RMS and fallbacks in every run of both trees: the ratio is "
+                 "speed only." if same else "The runs' iterations, RMS or fallbacks differ: they "
+                 "did not compute the same closed loop, so the ratio mixes speed and algorithm.")]
     from bench.summary import write_markdown
 
     write_markdown(args.out, lines)

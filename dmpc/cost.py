@@ -58,7 +58,8 @@ class Rollout:
         Horizon length in steps.
     sensitivity : {'analytic', 'fd'}
         How :meth:`sensitivity` is computed: closed form (default) or forward differences of
-        the rollout (used with ``gradient='fd'`` so that no analytic derivative is involved).
+        the rollout (used with ``gradient='fd'`` so that no analytic derivative is involved;
+        the exact Hessian's rollout curvature is analytic in either case).
     fd_step : float
         Forward-difference step in [input units] for ``sensitivity='fd'``.
     """

@@ -77,7 +77,8 @@ class LocalProblem:
     rollout : Rollout
         The cached rollout shared by cost and constraints.
     cost : LocalCost
-        Objective with ``fun``, ``jac`` (adjoint) and ``hess_gn``.
+        Objective with ``fun``, ``jac`` (adjoint), ``hess_gn`` (Gauss-Newton) and ``hess``
+        (exact).
     collision : CollisionConstraint or None
         The constraint block (``collision_mode == 'constraint'`` and at least one row).
     """
@@ -216,6 +217,8 @@ def _box(lb: np.ndarray, ub: np.ndarray):
         lo.setflags(write=False)
         hi.setflags(write=False)
         box = Bounds(lo, hi)
+        box.keep_feasible = np.zeros(lo.size, dtype=bool)  # (read-only too: it is shared)
+        box.keep_feasible.setflags(write=False)
         if len(_BOXES) > 64:
             _BOXES.clear()
         _BOXES[key] = box

@@ -40,6 +40,7 @@ def convexify(H: np.ndarray, rel: float = CONVEXIFY_REL, abs_: float = CONVEXIFY
     (the absolute-value modification, N&W section 3.4); when ``H`` is already positive definite
     beyond ``delta`` it is returned unchanged (a Cholesky test avoids the eigendecomposition).
     """
+    H = np.asarray(H, dtype=float)
     H = H + H.T
     H *= 0.5
     diag = H.diagonal()

@@ -271,29 +271,33 @@ def test_every_record_value_is_json_plain(quick_runs):
 
 
 def test_compare_runs_both_trees_side_by_side(tmp_path):
-    """bench/compare.py against HEAD: a worktree is made and removed, both trees run the same
-    closed loop (the same iterations when the checkout is clean)."""
+    """bench/compare.py in a throw-away git repository holding this tree's packages: it makes
+    and removes a worktree of HEAD, and both trees run the same closed loop."""
+    import shutil
     import subprocess
     import sys
 
-    from bench.environment import REPO_ROOT
-
-    try:
-        git = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
-                             cwd=REPO_ROOT, capture_output=True, text=True)
-    except FileNotFoundError:
+    if shutil.which("git") is None:
         pytest.skip("git is not installed")
-    if git.returncode != 0:
-        pytest.skip("not a git checkout")
-    before = subprocess.run(["git", "worktree", "list"], cwd=REPO_ROOT, capture_output=True,
-                            text=True).stdout
+    root = Path(__file__).resolve().parent.parent
+    repo = tmp_path / "repo"
+    for pkg in ("sqpkit", "dmpc", "bench"):
+        shutil.copytree(root / pkg, repo / pkg, ignore=shutil.ignore_patterns(
+            "results", "__pycache__", "*.pyc"))
+
+    def git(*args):
+        return subprocess.run(["git", "-c", "user.name=t", "-c", "user.email=t@t", *args],
+                              cwd=repo, check=True, capture_output=True, text=True).stdout
+
+    git("init", "-q")
+    git("add", "-A")
+    git("commit", "-qm", "snapshot")
     out = tmp_path / "compare.md"
-    subprocess.run([sys.executable, "bench/compare.py", "HEAD", "--repeats", "1", "--duration",
-                    "0.5", "--out", str(out)], cwd=REPO_ROOT, check=True, capture_output=True)
+    subprocess.run([sys.executable, str(repo / "bench" / "compare.py"), "HEAD", "--repeats", "1",
+                    "--duration", "0.5", "--out", str(out)], cwd=repo, check=True,
+                   capture_output=True)
     text = out.read_text()
     assert "| `HEAD` (" in text and "| checkout (" in text and "Before / after: **" in text
-    if not git.stdout.strip():
-        assert "Same iterations and RMS in both trees" in text
-    after = subprocess.run(["git", "worktree", "list"], cwd=REPO_ROOT, capture_output=True,
-                           text=True).stdout
-    assert after == before  # the temporary worktree is gone
+    assert "uncommitted" not in text  # the snapshot is clean (its output went elsewhere)
+    assert "Same iterations, RMS and fallbacks in every run of both trees" in text
+    assert git("worktree", "list").count("\n") == 1  # only the repository itself is left

@@ -101,28 +101,27 @@ def test_synchronous_and_gauss_seidel_both_converge_and_differ():
 #: Newton's method with the eigenvalue-modified exact Hessian on the crossing manoeuvre: far
 #: from the targets the rollout curvature makes the Hessian indefinite and progress is slow;
 #: one noisy solve (synchronous exchange) hits max_iter = 100 and falls back to the shifted plan
-#: (still safe). BFGS, the default, solves it in 33 iterations from the same point.
-EXACT_CROSSING_SLOW = pytest.mark.xfail(
-    strict=True, reason="exact Hessian: one solve of the noisy crossing reaches max_iter "
-    "(indefinite Hessian far from the targets); the fallback keeps it safe")
+#: (the run stays safe and converges: asserted). BFGS, the default, solves it in 33 iterations.
+EXACT_CROSSING_SLOW = ("exact Hessian: one solve of the noisy crossing reaches max_iter "
+                       "(indefinite Hessian far from the targets) and falls back")
 
 
 @pytest.mark.parametrize("exchange", ["synchronous", "gauss-seidel"])
 @pytest.mark.parametrize("noise", [False, True])
 @pytest.mark.parametrize("hessian", ["bfgs", "exact"])
-def test_collision_constraints_keep_d_safe_when_robots_must_cross(exchange, noise, hessian,
-                                                                 request):
+def test_collision_constraints_keep_d_safe_when_robots_must_cross(exchange, noise, hessian):
     """(With the exact Hessian the active rows' curvature enters the QP through their
     multipliers.)"""
-    if hessian == "exact" and noise and exchange == "synchronous":
-        request.applymarker(EXACT_CROSSING_SLOW)
     cfg = _swap_scenario(**{"controller.exchange": exchange, "noise.enabled": noise,
                             "solver.hessian": hessian})
     r = dmpc.run(cfg)
     assert r.collision_rows.max() > 0
     assert r.metrics["min_distance"] >= cfg.d_safe
-    assert r.metrics["failures"] == 0
     assert r.formation_error[-1].max() < (0.1 if noise else 1e-3)  # and they still get there
+    if hessian == "exact" and noise and exchange == "synchronous":  # strict: must still fail
+        assert r.metrics["failures"] > 0, "now passes: drop EXACT_CROSSING_SLOW"
+        pytest.xfail(EXACT_CROSSING_SLOW)
+    assert r.metrics["failures"] == 0
 
 
 def test_without_collision_avoidance_the_crossing_robots_collide():
