@@ -89,7 +89,9 @@ def main() -> None:
         changes["solver.hessian"] = args.hessian
     commit = _git("rev-parse", "--verify", f"{args.rev}^{{commit}}")
     head = _git("rev-parse", "HEAD")
-    dirty = bool(_git("status", "--porcelain"))  # (untracked files too: they may be imported)
+    # changed or untracked files (they may be imported), measurement results aside
+    dirty = any(not line[3:].startswith("bench/results/")
+                for line in _git("status", "--porcelain").splitlines())
     signal.signal(signal.SIGTERM, _sigterm)
     trees = {}
     runs: dict[str, list[dict]] = {"before": [], "after": []}

@@ -3,9 +3,9 @@ or a per-solve time budget, against full convergence, on the default scenarios.
 
     python bench/realtime.py [--scenario circle] [--repeats 3] [--out bench/results/realtime.md]
 
-Each configuration runs the same seeded closed loop (noise on); reported: formation RMS (mean
-over followers, after the transient), per robot-step solve time (median and p95, medians over
-repeats), SQP iterations, fallbacks. The closed-loop error of a budget run is compared with the
+Each configuration runs the same seeded closed loop (noise on), in interleaved rounds; reported:
+formation RMS (mean over followers, after the transient), per robot-step solve time (median and
+p95, medians over repeats), SQP iterations, fallbacks. The closed-loop error of a budget run is compared with the
 fully converged run of the same seed.
 """
 
@@ -42,10 +42,14 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--out", default="bench/results/realtime.md")
     args = ap.parse_args()
+    all_runs: dict[str, list[dict]] = {label: [] for label, _ in CONFIGS}
+    for r in range(args.repeats):  # interleaved rounds: a busy spell hits every configuration
+        for label, changes in CONFIGS:
+            all_runs[label].append(dmpc.run(dmpc.load_scenario(args.scenario, **changes)).metrics)
+            print(f"round {r + 1}: {label}", flush=True)
     rows = []
-    for label, changes in CONFIGS:
-        runs = [dmpc.run(dmpc.load_scenario(args.scenario, **changes)).metrics
-                for _ in range(args.repeats)]
+    for label, _ in CONFIGS:
+        runs = all_runs[label]
         m = runs[0]
         med = statistics.median(r["solve_time_ms"]["median"] for r in runs)
         p95 = statistics.median(r["solve_time_ms"]["p95"] for r in runs)
@@ -56,7 +60,7 @@ def main() -> None:
     base = rows[0][1]
     lines = [
         f"# Real-time mode, scenario `{args.scenario}` (noise on, seed 0), "
-        f"median of {args.repeats} runs for times",
+        f"median of {args.repeats} interleaved runs for times",
         "",
         "| configuration | formation RMS [mm] | vs full | formation max [mm] | solve median [ms] "
         "| solve p95 [ms] | SQP it. (mean) | fallbacks | min distance [m] |",
