@@ -5,8 +5,8 @@ or a per-solve time budget, against full convergence, on the default scenarios.
 
 Each configuration runs the same seeded closed loop (noise on), in interleaved rounds; reported:
 formation RMS (mean over followers, after the transient), per robot-step solve time (median and
-p95, medians over repeats), SQP iterations, fallbacks. The closed-loop error of a budget run is compared with the
-fully converged run of the same seed.
+p95, medians over repeats), SQP iterations, fallbacks. The closed-loop error of a budget run is
+compared with the fully converged run of the same seed.
 """
 
 from __future__ import annotations
