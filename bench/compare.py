@@ -93,7 +93,6 @@ def main() -> None:
     dirty = any(not line[3:].startswith("bench/results/")
                 for line in _git("status", "--porcelain").splitlines())
     signal.signal(signal.SIGTERM, _sigterm)
-    trees = {}
     runs: dict[str, list[dict]] = {"before": [], "after": []}
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="sqpkit-compare-") as tmp:

@@ -289,13 +289,7 @@ class LocalCost:
         _, gX, _ = self._state_terms(x)
         ev = self.rollout._ev
         U, E, z, Ts = ev.U, ev.E, ev.z, self.rollout.Ts  # type: ignore[union-attr]
-        g = gX[1:, 0] + 1j * gX[1:, 1]
-        A = np.empty((g.size, 3), dtype=complex)
-        A[:, 0] = g
-        A[:, 1] = np.conj(g) * z[1:]
-        A[:, 2] = gX[1:, 2]
-        C = np.cumsum(A[::-1], axis=0)[::-1]
-        cG = np.conj(C[:, 0])
+        C, cG = _reverse_sums(gX[1:, 0] + 1j * gX[1:, 1], z, gX[1:, 2])
         P = cG * E
         out = np.empty_like(U)
         out[:, 0] = P.real
@@ -353,6 +347,19 @@ class LocalCost:
         return H
 
 
+def _reverse_sums(g: np.ndarray, z: np.ndarray, th: np.ndarray | None = None):
+    """The adjoint's reverse sums over k > m (k = 1..Np) of the position gradient ``g_k``, of
+    ``conj(g_k) z_k`` and (if given) of the heading gradient ``th_k``: columns of ``C`` (Np, 2 or
+    3), with ``conj(C[:, 0])``."""
+    A = np.empty((g.size, 2 if th is None else 3), dtype=complex)
+    A[:, 0] = g
+    A[:, 1] = np.conj(g) * z[1:]
+    if th is not None:
+        A[:, 2] = th
+    C = np.cumsum(A[::-1], axis=0)[::-1]
+    return C, np.conj(C[:, 0])
+
+
 def _rollout_curvature(g: np.ndarray, E: np.ndarray, z: np.ndarray, Ts: float) -> np.ndarray:
     """``sum_k Re(conj(g_k) d2z_k/dU2)``: the curvature of the rollout weighted by the position
     gradient ``g_k = dphi/dx_k + i dphi/dy_k`` (k = 1..Np, shape (Np,)), shape (n, n).
@@ -368,11 +375,7 @@ def _rollout_curvature(g: np.ndarray, E: np.ndarray, z: np.ndarray, Ts: float) -
     as ``z`` is linear in the velocities and the heading linear in the turn rates.
     """
     Np = E.size
-    A = np.empty((Np, 2), dtype=complex)
-    A[:, 0] = g
-    A[:, 1] = np.conj(g) * z[1:]
-    C = np.cumsum(A[::-1], axis=0)[::-1]
-    cG = np.conj(C[:, 0])
+    C, cG = _reverse_sums(g, z)
     P = cG * E
     om = (-Ts * Ts) * (C[:, 1] - cG * z[1:]).real
     H = np.zeros((Np, 3, Np, 3))
