@@ -93,6 +93,13 @@ def fd_jacobian(
     return J
 
 
+def _any_huge(arrays: tuple[np.ndarray, ...], big: float) -> bool:
+    """Whether an entry of ``arrays`` is finite with magnitude ``>= big`` (one pass over all:
+    the common answer is no)."""
+    a = np.abs(np.concatenate(arrays))
+    return bool(np.maximum.reduce(np.where(a < np.inf, a, 0.0), initial=0.0) >= big)
+
+
 def _infinite(b: np.ndarray, big: float) -> np.ndarray:
     """``b`` with entries of magnitude ``>= big`` made infinite (same sign); ``b`` itself when
     there are none."""
@@ -170,13 +177,10 @@ class Evaluator:
         self.problem = problem
         #: the sparse path: Jacobians (CSR) and Hessians (CSC) kept sparse, never densified
         self.sparse = sparse
-        #: whether a user function handed back a scipy.sparse matrix, or a block has a pattern
-        self.user_sparse = any(sp.issparse(b.linear) or b.sparsity is not None
-                               for b in problem.blocks)
+        self._user_sparse: bool | None = None  # (see user_sparse: found when first asked)
         self._groups: dict[int, tuple[sp.csc_matrix, np.ndarray]] = {}
         self.n = problem.n
-        self.lb, self.ub = _infinite(problem.lb, infinite_bound), _infinite(problem.ub,
-                                                                            infinite_bound)
+        self.lb, self.ub = problem.lb, problem.ub  # (made infinite below where huge)
         self.rel_step = rel_step
         self.nfev = self.njev = self.nhev = self.ncev = self.ncjev = 0
         self.time = 0.0
@@ -214,8 +218,11 @@ class Evaluator:
             self.slices.append(slice(start, start + s))
             start += s
         self.m = start
-        self.cl = _infinite(np.concatenate(los) if los else np.zeros(0), infinite_bound)
-        self.cu = _infinite(np.concatenate(ups) if ups else np.zeros(0), infinite_bound)
+        self.cl = np.concatenate(los) if los else np.zeros(0)
+        self.cu = np.concatenate(ups) if ups else np.zeros(0)
+        bounds = (self.lb, self.ub, self.cl, self.cu)
+        if infinite_bound < np.inf and _any_huge(bounds, infinite_bound):
+            self.lb, self.ub, self.cl, self.cu = (_infinite(b, infinite_bound) for b in bounds)
         # lb > ub, NaN (the comparison fails), or a bound at the wrong infinity
         bad = ~(self.cl <= self.cu) | (self.cl == np.inf) | (self.cu == -np.inf)
         if np.logical_or.reduce(bad):
@@ -228,6 +235,19 @@ class Evaluator:
         self._cx = _key(x0)
         self._c = np.concatenate(vals) if vals else np.zeros(0)
         self.ncev += 1
+
+    @property
+    def user_sparse(self) -> bool:
+        """Whether a user function handed back a scipy.sparse matrix, or a block has a
+        pattern."""
+        if self._user_sparse is None:
+            self._user_sparse = any(sp.issparse(b.linear) or b.sparsity is not None
+                                    for b in self.problem.blocks)
+        return self._user_sparse
+
+    @user_sparse.setter
+    def user_sparse(self, value: bool) -> None:
+        self._user_sparse = value
 
     # -- raw calls with error wrapping ------------------------------------------------------
     def call_user(self, which: str, fn: Callable[..., Any], x: np.ndarray, *args: Any) -> Any:
@@ -353,7 +373,7 @@ class Evaluator:
             self._Jx = key
             return self._J
         J = np.empty((self.m, self.n))
-        c = self.cons(x)
+        c = None  # (the values at x, for finite differences)
         for b, sl, s in zip(self.problem.blocks, self.slices, self.sizes):
             if b.linear is not None:
                 J[sl] = b.linear.toarray() if sp.issparse(b.linear) else b.linear
@@ -376,6 +396,8 @@ class Evaluator:
                 self.ncjev += 1
                 J[sl] = Jb
             else:
+                if c is None:
+                    c = self.cons(x)
                 J[sl] = fd_jacobian(self._counted_block(b), x, c[sl], b.jac, self.lb, self.ub,
                                     self.rel_step)
         self._J = J

@@ -10,8 +10,7 @@ second-order correction's benefit at shorter steps; without a correction, along 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import TYPE_CHECKING, Callable
+from typing import TYPE_CHECKING, Callable, NamedTuple
 
 import numpy as np
 
@@ -22,7 +21,7 @@ if TYPE_CHECKING:
     from .qp.step import QPStepper, Step
     from .state import Iterate
 
-__all__ = ["LineSearchResult", "armijo_backtracking", "search", "MAX_TRIALS"]
+__all__ = ["LineSearch", "LineSearchResult", "armijo_backtracking", "search", "MAX_TRIALS"]
 
 #: Sufficient-decrease constant of the Armijo condition (N&W section 3.1: c1 = 1e-4).
 ARMIJO_C1 = 1e-4
@@ -33,11 +32,10 @@ TAU_MAX = 0.5
 MAX_TRIALS = 60
 
 
-@dataclass
-class LineSearchResult:
+class LineSearchResult(NamedTuple):
     """Outcome of a line search: the accepted point ``x`` (``ok``) at step ``alpha`` with merit
     ``merit``; ``trials`` merit evaluations, ``nonfinite`` of them not finite; ``soc`` whether
-    the point came from the second-order correction."""
+    the point came from the second-order correction (an immutable named tuple)."""
 
     ok: bool
     alpha: float
@@ -116,26 +114,45 @@ def armijo_backtracking(
     return LineSearchResult(False, alpha, x, phi0, trials, nonfinite=nonfinite, merit0=phi0)
 
 
-def search(phi: MeritFunction, ev: Evaluator, stepper: QPStepper, it: Iterate, step: Step,
-           dphi: float, opt: SQPOptions) -> LineSearchResult:
-    """The SQP's line search at ``it`` along ``step``: Armijo backtracking on the merit
-    ``phi`` with a second-order correction (for problems with rows, when enabled), every trial
-    point kept inside the bounds."""
-    lb, ub = ev.lb, ev.ub
+class LineSearch:
+    """The SQP's line search of one solve: Armijo backtracking on the merit ``phi`` with a
+    second-order correction (for problems with rows, when enabled), every trial point kept
+    inside the bounds. Built once per solve; called once per iteration."""
 
-    def clip(y: np.ndarray) -> np.ndarray:
+    def __init__(self, phi: MeritFunction, ev: Evaluator, stepper: QPStepper, opt: SQPOptions):
+        self.phi, self.ev, self.stepper = phi, ev, stepper
+        self.lb, self.ub = ev.lb, ev.ub
+        self.soc_enabled = opt.second_order_correction
+        self.min_alpha, self.c1, self.max_trials = opt.min_alpha, opt.armijo, opt.max_trials
+        self._it: Iterate | None = None  # (the iterate and step of the current search, for soc)
+        self._step: Step | None = None
+
+    def clip(self, y: np.ndarray) -> np.ndarray:
         """``y`` moved into the bounds, in place (the search passes a fresh array)."""
-        np.maximum(y, lb, out=y)
-        return np.minimum(y, ub, out=y)
+        np.maximum(y, self.lb, out=y)
+        return np.minimum(y, self.ub, out=y)
 
-    def soc() -> np.ndarray | None:
-        if not opt.second_order_correction:
+    def soc(self) -> np.ndarray | None:
+        """The second-order correction of the current search's step (None if not finite)."""
+        if not self.soc_enabled:
             return None
-        c_trial = ev.cons(it.x + step.d)
+        it, step = self._it, self._step
+        assert it is not None and step is not None
+        c_trial = self.ev.cons(it.x + step.d)
         if not np.all(np.isfinite(c_trial)):
             return None
-        return stepper.correction(it, step, c_trial, ev.cl, ev.cu)
+        return self.stepper.correction(it, step, c_trial, self.ev.cl, self.ev.cu)
 
-    phi0 = phi.merit.value(it.f, it.violation)
-    return armijo_backtracking(phi, it.x, step.d, phi0, dphi, opt.min_alpha, opt.armijo,
-                               soc if it.c.size else None, opt.max_trials, clip=clip)
+    def __call__(self, it: Iterate, step: Step, dphi: float) -> LineSearchResult:
+        self._it, self._step = it, step
+        phi0 = self.phi.merit.value(it.f, it.violation)
+        return armijo_backtracking(self.phi, it.x, step.d, phi0, dphi, self.min_alpha, self.c1,
+                                   self.soc if it.c.size else None, self.max_trials,
+                                   clip=self.clip)
+
+
+def search(phi: MeritFunction, ev: Evaluator, stepper: QPStepper, it: Iterate, step: Step,
+           dphi: float, opt: SQPOptions) -> LineSearchResult:
+    """One line search at ``it`` along ``step`` (see :class:`LineSearch`, which a solve builds
+    once)."""
+    return LineSearch(phi, ev, stepper, opt)(it, step, dphi)

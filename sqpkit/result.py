@@ -18,6 +18,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from scipy.optimize import OptimizeResult
 
+from .state import WarmStart
+
 if TYPE_CHECKING:
     from .derivatives import Evaluator
     from .problem import Problem
@@ -175,8 +177,6 @@ class SQPResult(OptimizeResult):
 def assemble_result(problem: Problem, ev: Evaluator, s: SolverState, status: Status,
                     history: list[dict[str, Any]], total_time: float) -> SQPResult:
     """The result of a solve that ended with ``status`` in state ``s``."""
-    from .state import WarmStart
-
     it, lam, z = s.it, s.lam, s.z
     assert s.kkt is not None
     jac, zb = it.g.copy(), z.copy()

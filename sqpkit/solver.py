@@ -14,6 +14,7 @@ Each iteration, one named phase after another, each in the module of its name:
 
 from __future__ import annotations
 
+import math
 import time
 import warnings
 from typing import Any, Callable, Literal
@@ -25,7 +26,7 @@ from .derivatives import Evaluator
 from .exceptions import InvalidOptionError, ProblemDefinitionError
 from .hessian import BlockBFGS, HessianStrategy, make_hessian
 from .kkt import KKT
-from .linesearch import search
+from .linesearch import LineSearch
 from .merit import L1Merit, MeritFunction, update_penalty
 from .options import SPARSE_AUTO_MIN_N, SQPOptions
 from .problem import Problem
@@ -182,6 +183,7 @@ class _Solve:
         self.stepper = QPStepper(sqp._subproblem_solver(ev.sparse), self.state.counters,
                                  None if self.opt.max_time is None else self.term.time_left)
         self.phi = MeritFunction(ev, self.state.merit)
+        self.search = LineSearch(self.phi, ev, self.stepper, self.opt)
         # (the bounds of magnitude >= infinite_bound are infinite from here on: ev.lb, ev.ub)
 
     def _path(self, sqp: SQP, exact: bool) -> Iterate:
@@ -208,7 +210,7 @@ class _Solve:
                        warm: WarmStart | None) -> SolverState:
         _check_finite_at_x0(it)
         n, m = it.x.size, it.c.size
-        w = warm or WarmStart()
+        w = warm or _NO_WARM_START
         lam, z = w.sized("lam", (m,)), w.sized("z", (n,))
         hessian.initialize(n, w.sized("B", (n, n)))
         return SolverState(
@@ -229,10 +231,12 @@ class _Solve:
     def _iterate(self, s: SolverState) -> Status:
         """The SQP iterations; returns how they ended (the phases of the module docstring)."""
         term, hessian, stepper, report = self.term, s.hessian, self.stepper, self.report
+        ev, kkt, phi, counters = self.ev, self.kkt, self.phi, s.counters
         step = ls = None
         while True:
             # 1. optimality test at the iterate
-            s.kkt = self.kkt.at(s.it.g, s.it.J, s.lam, s.z, s.it.dlo, s.it.dup, s.mult)
+            it = s.it
+            s.kkt = kkt.at(it.g, it.J, s.lam, s.z, it.dlo, it.dup, s.mult)
             term.record_best(s)
             if report.active and step is not None and ls is not None and \
                     report.iteration(s, step, ls):
@@ -240,7 +244,7 @@ class _Solve:
             if (status := term.before_iteration(s)) is not None:
                 return status
             # 2. the QP's Hessian
-            B = hessian.matrix(self.ev, s.it, s.lam)
+            B = hessian.matrix(ev, it, s.lam)
             if B is None:
                 return term.no_hessian(s)
             # 3. QP subproblem (fallbacks, elastic mode)
@@ -249,14 +253,14 @@ class _Solve:
                 return status
             assert step is not None
             # 4. merit penalty; a negligible step ends the run
-            dphi = update_penalty(s.merit, s.it, step)
+            dphi = update_penalty(s.merit, it, step)
             if (status := term.negligible_step(s, step)) is not None:
                 return status
             # 5. line search on the merit (second-order correction)
-            ls = search(self.phi, self.ev, stepper, s.it, step, dphi, self.opt)
+            ls = self.search(it, step, dphi)
             if not ls.ok:
                 if hessian.restart_after_failed_search(ls.nonfinite == ls.trials):
-                    s.counters.nit += 1
+                    counters.nit += 1
                     ls = None
                     continue
                 return term.failed_search(s, step, ls)
@@ -264,13 +268,13 @@ class _Solve:
                 return status
             hessian.note_step(ls.alpha)
             # 6. new iterate, Hessian update
-            new = Iterate.at(self.ev, self.kkt, ls.x, self.phi.violation_at(ls.x))
-            s.counters.nit += 1
+            new = Iterate.at(ev, kkt, ls.x, phi.violation_at(ls.x))
+            counters.nit += 1
             if not new.finite_derivatives():
                 return Status.NUMERICAL_ERROR
             s.lam, s.z, s.mult = step.lam, step.z, step.mult
-            s.d_prev = new.x - s.it.x
-            hessian.update_from(s.it, new, s.lam)
+            s.d_prev = new.x - it.x
+            hessian.update_from(it, new, s.lam)
             s.it = new
 
 
@@ -288,8 +292,16 @@ def _inside_bounds(problem: Problem, x: np.ndarray) -> np.ndarray:
     return np.clip(x, lb, ub)
 
 
+#: The warm start of a cold solve (every field None; never modified).
+_NO_WARM_START = WarmStart()
+_and, _isfinite = np.logical_and.reduce, np.isfinite
+
+
 def _check_finite_at_x0(it: Iterate) -> None:
     J = it.J.data if sp.issparse(it.J) else it.J
+    if math.isfinite(it.f) and _and(_isfinite(it.g)) and _and(_isfinite(it.c)) and \
+            _and(_isfinite(J), axis=None):
+        return
     for name, ok in (("fun", np.isfinite(it.f)), ("the gradient", np.isfinite(it.g).all()),
                      ("the constraints", np.isfinite(it.c).all()),
                      ("the constraint Jacobian", np.isfinite(J).all())):

@@ -69,7 +69,12 @@ class Iterate(NamedTuple):
 
     def finite_derivatives(self) -> bool:
         """Whether the gradient and the Jacobian are finite."""
-        return _all_finite(self.g) and _all_finite(self.J)
+        J = self.J
+        return bool(_and(_isfinite(self.g), axis=None)) and bool(_and(_isfinite(
+            J if type(J) is np.ndarray else J.data), axis=None))  # (sparse: stored entries)
+
+
+_and, _isfinite = np.logical_and.reduce, np.isfinite
 
 
 def _all_finite(a: Any) -> bool:
@@ -77,7 +82,7 @@ def _all_finite(a: Any) -> bool:
     entries of a sparse matrix)."""
     if type(a) is not np.ndarray and sp.issparse(a):
         a = a.data
-    return bool(np.logical_and.reduce(np.isfinite(a), axis=None))
+    return bool(_and(_isfinite(a), axis=None))
 
 
 @dataclass

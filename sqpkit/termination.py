@@ -84,10 +84,15 @@ class Termination:
         self._stalled = 0
         self._best_optimality = np.inf
         self._infeasible = 0  # consecutive iterations with the elastic QP's evidence
+        # (read every iteration: taken from the options once)
+        self._tol, self._ctol, self._max_iter = opt.tol, opt.constraint_tol, opt.max_iter
+        self._nearly_feasible = max(opt.constraint_tol, NEARLY_FEASIBLE)
+        self._x_norm_of: Iterate | None = None
+        self._x_norm_value = 0.0
 
     def converged(self, k: KKTMeasure) -> bool:
         """The KKT test at the tolerances ``tol`` and ``constraint_tol``."""
-        return k.holds(self.opt.tol, self.opt.constraint_tol)
+        return k.holds(self._tol, self._ctol)
 
     def start_loop(self) -> None:
         """The iterations start now (the time budget's per-iteration mean counts from here)."""
@@ -102,23 +107,25 @@ class Termination:
     # -- at the top of an iteration ------------------------------------------------------------
     def record_best(self, s: SolverState) -> None:
         """Remember the iterate if it is the best so far (see :data:`NEARLY_FEASIBLE`)."""
-        assert s.kkt is not None
-        viol = s.kkt.feasibility_scaled
-        key = (0, s.it.f) if viol <= max(self.opt.constraint_tol, NEARLY_FEASIBLE) else (1, viol)
-        if s.best is None or key < s.best[0]:  # (the arrays are never modified in place)
+        viol = s.kkt.feasibility_scaled  # type: ignore[union-attr]  # (measured just before)
+        key = (0, s.it.f) if viol <= self._nearly_feasible else (1, viol)
+        best = s.best
+        if best is None or key < best[0]:  # (the arrays are never modified in place)
             s.best = (key, s.it, s.lam, s.z)
 
     def before_iteration(self, s: SolverState) -> Status | None:
         """SUCCESS (the KKT test holds), UNBOUNDED, MAX_ITER, MAX_TIME (no iteration starts
         that would, at the mean length of those so far, end after the budget), or None."""
-        assert s.kkt is not None
-        if self.converged(s.kkt):
+        k = s.kkt
+        assert k is not None
+        if k.scaled_stationarity <= self._tol and k.scaled_complementarity <= self._tol \
+                and k.feasibility_scaled <= self._ctol:  # (the KKT test, KKTMeasure.holds)
             return Status.SUCCESS
-        if s.kkt.feasibility_scaled <= max(self.opt.constraint_tol, NEARLY_FEASIBLE) and (
-                s.it.f <= -UNBOUNDED_OBJECTIVE or float(_amax(np.abs(s.it.x))) >= UNBOUNDED_X):
+        if k.feasibility_scaled <= self._nearly_feasible and (
+                s.it.f <= -UNBOUNDED_OBJECTIVE or self._x_norm(s.it) >= UNBOUNDED_X):
             return Status.UNBOUNDED
         nit = s.counters.nit
-        if nit >= self.opt.max_iter:
+        if nit >= self._max_iter:
             return Status.MAX_ITER
         if self.opt.max_time is not None:
             now = self.clock()
@@ -147,9 +154,8 @@ class Termination:
         feasible), or None."""
         if step is None:
             return self.out_of_time() or Status.QP_FAILED
-        assert s.kkt is not None
         if step.elastic and step.shows_infeasibility(s.it.violation) and \
-                s.kkt.feasibility_scaled > self.opt.constraint_tol:
+                s.kkt.feasibility_scaled > self._ctol:  # type: ignore[union-attr]  # (set)
             self._infeasible += 1
             if self._infeasible >= INFEASIBLE_EVIDENCE:
                 return Status.INFEASIBLE
@@ -161,7 +167,7 @@ class Termination:
         """A step below ``xtol``: the QP multipliers (or re-estimated ones) decide between
         SUCCESS, SMALL_STEP and, for an elastic step at an infeasible point, INFEASIBLE."""
         it = s.it
-        if step.norm > self.opt.xtol * (1.0 + float(_amax(np.abs(it.x)))):
+        if step.norm > self.opt.xtol * (1.0 + self._x_norm(it)):
             return None
         s.lam, s.z, s.mult = step.lam, step.z, None
         s.kkt = self._measure(it, s.lam, s.z)
@@ -194,10 +200,11 @@ class Termination:
         nor in the optimality measure: the KKT test cannot be met (typically finite-difference
         noise). Ends honestly (SMALL_STEP, or SUCCESS after a last KKT test at the new point)
         instead of running out the budget."""
-        assert s.kkt is not None
+        k = s.kkt
+        assert k is not None
         opt = self.opt
         phi0 = ls.merit0
-        optimality = s.kkt.optimality
+        optimality = max(k.scaled_stationarity, k.scaled_complementarity)  # (k.optimality)
         if s.hessian.expects_restart(ls.alpha):
             pass  # short steps from a poor quasi-Newton matrix: its restart comes first
         elif phi0 - ls.merit <= opt.stall_ftol * max(1.0, abs(phi0)) and \
@@ -226,6 +233,8 @@ class Termination:
         first re-tests the KKT conditions at the point it returns, with re-estimated
         multipliers, and reports SUCCESS when they hold; a SUCCESS whose KKT measure does not
         hold (never expected) is reported as SMALL_STEP."""
+        if status is Status.SUCCESS and s.kkt is not None and self.converged(s.kkt):
+            return status  # (the common end: nothing to re-test)
         best = s.best
         if status in BUDGET_EXITS and best is not None and best[1] is not s.it \
                 and not np.array_equal(best[1].x, s.it.x):
@@ -272,6 +281,12 @@ class Termination:
         return bool(np.any(norms * reach <= DEGENERATE_ROW))
 
     # -- helpers ---------------------------------------------------------------------------------
+    def _x_norm(self, it: Iterate) -> float:
+        """``||it.x||_inf`` (computed once per iterate: two tests read it)."""
+        if self._x_norm_of is not it:
+            self._x_norm_of, self._x_norm_value = it, float(_amax(np.abs(it.x)))
+        return self._x_norm_value
+
     def _measure(self, it: Iterate, lam: np.ndarray, z: np.ndarray) -> KKTMeasure:
         return self.kkt(it.g, it.J, it.c, it.x, lam, z)
 

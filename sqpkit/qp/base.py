@@ -39,11 +39,16 @@ class QPData:
     lo: np.ndarray
     up: np.ndarray
 
+    #: number of variables and of rows (set by the constructors)
+    n: int = field(init=False, repr=False, compare=False)
+    m: int = field(init=False, repr=False, compare=False)
+
     def __init__(self, P: Any, q: np.ndarray, C: Any, l: np.ndarray,  # noqa: E741
                  u: np.ndarray, lb: np.ndarray, ub: np.ndarray):
         self.P, self.q, self.C = P, q, C
         self.lo = np.concatenate((lb, l))
         self.up = np.concatenate((ub, u))
+        self.n, self.m = q.size, self.lo.size - q.size
 
     @classmethod
     def stacked(cls, P: Any, q: np.ndarray, C: Any, lo: np.ndarray,
@@ -51,15 +56,8 @@ class QPData:
         """From stacked bounds ``lo = [lb; l]``, ``up = [ub; u]`` (not copied)."""
         qp = cls.__new__(cls)
         qp.P, qp.q, qp.C, qp.lo, qp.up = P, q, C, lo, up
+        qp.n, qp.m = q.size, lo.size - q.size
         return qp
-
-    @property
-    def n(self) -> int:
-        return self.q.size
-
-    @property
-    def m(self) -> int:
-        return self.lo.size - self.q.size
 
     @property
     def lb(self) -> np.ndarray:

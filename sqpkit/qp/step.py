@@ -113,7 +113,7 @@ class QPStepper:
         """The step at ``s.it`` (None when every backend failed: ``counters.qp_attempts``
         says how). Updates the state's elastic weight and its ``inconsistent`` flag."""
         it, counters = s.it, self.counters
-        n, m, v = it.x.size, it.c.size, it.violation
+        n, m = it.x.size, it.c.size
         rho = min(max(s.rho, s.merit.mu), ELASTIC_WEIGHT_MAX)
         warm = (s.d_prev if s.d_prev is not None else np.zeros(n), s.lam, s.z)
         # after an inconsistent linearisation, do not ask every fallback for the plain QP
@@ -125,26 +125,19 @@ class QPStepper:
             return None
         assert sub.d is not None and sub.lam is not None and sub.z is not None
         assert s.kkt is not None
-        trigger = ELASTIC_TRIGGER * s.kkt.scale
-        if not sub.elastic and m and float(_amax(np.abs(sub.lam))) > trigger:
+        lam_max = float(_amax(np.abs(sub.lam))) if m else 0.0
+        if not sub.elastic and lam_max > ELASTIC_TRIGGER * s.kkt.scale:
             # multipliers this large mean the linearisation is nearly inconsistent (typical
             # of an infeasible problem): take the elastic step, which bounds them by rho
-            rho = max(rho, trigger)
+            rho = max(rho, ELASTIC_TRIGGER * s.kkt.scale)
             elastic = self.solve(B, it.g, it.J, it.dlo, it.dup, rho, warm, elastic=True)
             if elastic.ok:
                 sub = elastic
-        # elastic mode with an inconsistent linearisation: steer towards feasibility (at most
-        # ELASTIC_RAISES heavier solves: the weight reaches its cap by then)
-        for _ in range(ELASTIC_RAISES):
-            if not (sub.elastic and sub.lin_violation > 0.0 and v > 0.0
-                    and v - sub.lin_violation < ELASTIC_PROGRESS * v and rho < ELASTIC_WEIGHT_MAX):
-                break
-            rho = min(rho * ELASTIC_WEIGHT_GROWTH, ELASTIC_WEIGHT_MAX)
-            heavier = self.solve(B, it.g, it.J, it.dlo, it.dup, rho, warm, elastic=True)
-            if not heavier.ok:
-                break
-            sub = heavier
+        if sub.elastic:
+            sub, rho = self._steer(s, B, sub, rho, warm)
         assert sub.d is not None and sub.lam is not None and sub.z is not None
+        if sub.elastic:
+            lam_max = float(_amax(np.abs(sub.lam)))
         s.rho = rho
         s.inconsistent = sub.elastic and sub.lin_violation > 0.0
         counters.last_backend = sub.backend
@@ -154,9 +147,25 @@ class QPStepper:
         # (inside the bounds already when the QP check found no violation at all)
         d = sub.d if sub.primal_residual == 0.0 else \
             np.minimum(np.maximum(sub.d, it.dlo[:n]), it.dup[:n])
-        lam_max = float(_amax(np.abs(sub.lam))) if m else 0.0
         return Step(sub, d, B, rho, lam_max, float(_amax(np.abs(d))), sub.lam, sub.z, sub.mult,
                     sub.elastic, sub.lin_violation)
+
+    def _steer(self, s: SolverState, B: np.ndarray, sub: SubproblemResult, rho: float,
+               warm: tuple) -> tuple[SubproblemResult, float]:
+        """Elastic mode with an inconsistent linearisation: steer towards feasibility with
+        heavier weights (at most ELASTIC_RAISES solves: the weight reaches its cap by then)."""
+        it = s.it
+        v = it.violation
+        for _ in range(ELASTIC_RAISES):
+            if not (sub.lin_violation > 0.0 and v > 0.0
+                    and v - sub.lin_violation < ELASTIC_PROGRESS * v and rho < ELASTIC_WEIGHT_MAX):
+                break
+            rho = min(rho * ELASTIC_WEIGHT_GROWTH, ELASTIC_WEIGHT_MAX)
+            heavier = self.solve(B, it.g, it.J, it.dlo, it.dup, rho, warm, elastic=True)
+            if not heavier.ok:
+                break
+            sub = heavier
+        return sub, rho
 
     def correction(self, it: Iterate, step: Step, c_trial: np.ndarray, cl: np.ndarray,
                    cu: np.ndarray) -> np.ndarray | None:

@@ -69,6 +69,16 @@ class SubproblemResult:
         return "; ".join(failed)
 
 
+class _Attempts:
+    """The attempts of one subproblem so far: what each backend did, and the time spent."""
+
+    __slots__ = ("attempts", "time")
+
+    def __init__(self) -> None:
+        self.attempts: list[str] = []
+        self.time = 0.0
+
+
 class QPSubproblemSolver:
     """Solves SQP subproblems with a chosen backend and checked fallbacks.
 
@@ -160,7 +170,7 @@ class QPSubproblemSolver:
         (backends with a time limit), and no attempt starts once it is spent.
         """
         qp = QPData.stacked(B, g, J, lo, up)
-        res = SubproblemResult(ok=False)
+        res = _Attempts()
         timed = self.time_limit is not None or time_left < np.inf
         for backend, relaxed in self._plans[(elastic, fallback_plain)]:
             if timed:
@@ -174,9 +184,9 @@ class QPSubproblemSolver:
                    else self._try(backend, qp, warm, res))
             if out is not None:
                 return out
-        return res
+        return SubproblemResult(ok=False, time=res.time, attempts=res.attempts)
 
-    def _try(self, backend: QPBackend, qp: QPData, warm: Any, res: SubproblemResult):
+    def _try(self, backend: QPBackend, qp: QPData, warm: Any, res: _Attempts):
         x0 = lam0 = z0 = None
         if warm is not None and backend.warm_start:
             x0, lam0, z0 = warm
@@ -190,7 +200,7 @@ class QPSubproblemSolver:
         res.attempts.append(f"{backend.name}: {self._why(ans)}")
         return None
 
-    def _try_elastic(self, backend: QPBackend, qp: QPData, rho: float, res: SubproblemResult):
+    def _try_elastic(self, backend: QPBackend, qp: QPData, rho: float, res: _Attempts):
         n, m = qp.n, qp.m
         if m == 0:
             return None
