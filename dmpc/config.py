@@ -495,6 +495,14 @@ class SolverConfig(_Section):
         ``'condensed'`` (default: the inputs are the variables, states by the rollout) or
         ``'shooting'`` (multiple shooting, :mod:`dmpc.shooting`: states as variables, eq. (14)
         as sparse equality constraints; needs ``hessian='exact'`` and ``gradient='analytic'``).
+    batch : bool
+        Solve the robots' local problems of one step together as one batched NLP
+        (:mod:`dmpc.batch`: stacked variables, summed objective, block-diagonal Jacobian and
+        quasi-Newton Hessian, each robot's part checked by its own KKT test and solved again on
+        its own when it fails it, counted). Needs ``controller.exchange = 'synchronous'`` (the
+        problems of one step are independent only then), ``formulation = 'condensed'``,
+        ``hessian`` ``'bfgs'`` or ``'sr1'``, ``gradient = 'analytic'`` and no ``max_time``.
+        Default False: one solve per robot.
     """
 
     qp_solver: Optional[str] = None
@@ -506,6 +514,7 @@ class SolverConfig(_Section):
     quasi_newton_init: str = "gauss-newton"
     real_time: bool = False
     formulation: str = "condensed"
+    batch: bool = False
     _section = "solver"
 
     def __post_init__(self) -> None:
@@ -527,6 +536,8 @@ class SolverConfig(_Section):
                 "solver.formulation='shooting' runs the exact sparse Hessian with analytic "
                 f"derivatives; set solver.hessian='exact' and solver.gradient='analytic' (got "
                 f"hessian={self.hessian!r}, gradient={self.gradient!r}).")
+        if not isinstance(self.batch, bool):
+            raise ConfigError(f"solver.batch must be true or false; got {self.batch!r}.")
 
 
 _SECTIONS: dict[str, type] = {
@@ -607,6 +618,10 @@ class ScenarioConfig(_Section):
             )
         self.graph.build(self.formation.n_robots)  # validates the graph against the formation
         self._check_formation_safety()
+        if self.solver.batch:
+            from .batch import check_batch_options
+
+            check_batch_options(self.solver, self.controller.exchange)
 
     def _check_formation_safety(self) -> None:
         """Two formation slots closer than ``d_safe``, or robots starting closer than it, are

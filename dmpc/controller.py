@@ -284,26 +284,54 @@ class RobotController:
         t0 = time.perf_counter()
         lp = self.build(x, reference, extra_margin=extra_margin, **data)
         t1 = time.perf_counter()
-        res = None
+        res: Any = None
+        error: Optional[BaseException] = None
         try:
             res = self.solver.solve(lp, warm_start=self.prev_result)
-            t2 = time.perf_counter()
-            xs = np.asarray(res.x, dtype=float)
-            status = _status_name(res.status)
-            usable = bool(res.success) or (
-                self.cfg.solver.real_time and status in REAL_TIME_STATUSES
-                and float(getattr(res, "maxcv", np.inf)) <= REAL_TIME_MAXCV)
-            ok = usable and xs.shape == (lp.n,) and bool(np.all(np.isfinite(xs)))
-            message = str(getattr(res, "message", ""))
-            nit = int(getattr(res, "nit", 0))
-            nfev = int(getattr(res, "nfev", 0))
-            served = getattr(res, "qp_solvers", None)
-            qp = dict(served) if served else None
         except Exception as exc:  # the run never crashes: count it, log it, fall back
-            t2 = time.perf_counter()
+            error = exc
+        t2 = time.perf_counter()
+        return self.finish(x, lp, res, error, t1 - t0, t2 - t1)
+
+    def finish(self, x, lp: LocalProblem, res: Any, error: Optional[BaseException],
+               build_time: float, solve_time: float) -> StepOutcome:
+        """Apply the failure policy to the answer ``res`` of the local solve of ``lp`` (or to
+        the exception ``error`` it raised) and shift the plan (the second half of
+        :meth:`step`; a batched solve, :mod:`dmpc.batch`, hands its per-robot answers here).
+
+        Parameters
+        ----------
+        x : ndarray, shape (3,)
+            Current state.
+        lp : LocalProblem
+            The problem solved.
+        res : result or None
+            The solver's answer (``x, success, status, message, nit, nfev``).
+        error : Exception or None
+            What the solve raised (then ``res`` is ignored).
+        build_time, solve_time : float
+            Seconds spent building and solving (logged).
+        """
+        ok = False
+        if error is None:
+            try:
+                xs = np.asarray(res.x, dtype=float)
+                status = _status_name(res.status)
+                usable = bool(res.success) or (
+                    self.cfg.solver.real_time and status in REAL_TIME_STATUSES
+                    and float(getattr(res, "maxcv", np.inf)) <= REAL_TIME_MAXCV)
+                ok = usable and xs.shape == (lp.n,) and bool(np.all(np.isfinite(xs)))
+                message = str(getattr(res, "message", ""))
+                nit = int(getattr(res, "nit", 0))
+                nfev = int(getattr(res, "nfev", 0))
+                served = getattr(res, "qp_solvers", None)
+                qp = dict(served) if served else None
+            except Exception as exc:  # a malformed answer is a failed solve too
+                error = exc
+        if error is not None:
             ok = False
             status = "EXCEPTION"
-            message = f"{type(exc).__name__}: {exc}"
+            message = f"{type(error).__name__}: {error}"
             nit = nfev = 0
             qp = None
         if ok:
@@ -319,7 +347,7 @@ class RobotController:
         return StepOutcome(
             u=U[0].copy(), plan=U, prediction=pred, success=ok, fallback=not ok, status=status,
             message=message, nit=nit, nfev=nfev, n_collision_rows=int(lp.collision_steps.size),
-            build_time=t1 - t0, solve_time=t2 - t1, qp_solvers=qp,
+            build_time=build_time, solve_time=solve_time, qp_solvers=qp,
         )
 
 

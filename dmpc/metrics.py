@@ -61,6 +61,11 @@ def run_health(m: dict) -> list[str]:
     if h.get("solver_exceptions"):
         out.append(f"SOLVER EXCEPTIONS: {h['solver_exceptions']} local solve(s) raised; first: "
                    f"{h['first_exception']}")
+    b = m.get("batch")
+    if b and b.get("solved_again"):
+        out.append(f"BATCH FALLBACK: {b['solved_again']} of {b['robot_steps']} robot-steps "
+                   "failed their own KKT test in the batched solve and were solved again on "
+                   f"their own; by robot: {b['solved_again_by_robot']}")
     if h.get("qp_fallback_backends"):
         out.append(f"QP FALLBACK: backends other than the configured one served "
                    f"{h['qp_fallback_backends']}")
@@ -215,4 +220,11 @@ def compute_metrics(result: Any) -> dict:
             "qp_fallback_backends": {k: v for k, v in served.items() if k != configured},
         },
     }
+    refit = getattr(result, "batch_fallback", None)
+    if refit is not None:  # solver.batch: robot-steps solved again on their own
+        metrics["batch"] = {"robot_steps": int(refit.size),
+                            "solved_again": int(np.sum(refit)),
+                            "solved_again_share": float(np.mean(refit)) if refit.size else 0.0,
+                            "solved_again_by_robot": {str(i + 1): int(np.sum(refit[:, i]))
+                                                      for i in range(refit.shape[1])}}
     return strict_json(metrics)

@@ -42,6 +42,7 @@ from typing import Any, Callable, Optional
 import numpy as np
 
 from .config import ScenarioConfig
+from .batch import BatchSolver
 from .controller import LocalSolver, RobotController, make_local_solver
 from .formation import Formation
 from .impairments import ImpairmentModel, Impairments
@@ -121,6 +122,10 @@ class SimulationResult:
     comms : dict, optional
         Transport, impairments, ages, stale uses, dropped messages, lost robots, missed
         deadlines (then under ``"comms"`` in the metrics).
+    batch_fallback : ndarray of bool, shape (T, M), optional
+        With ``solver.batch``: True where robot i's part of the batched solve of step k failed
+        its own KKT test (or the batch failed) and it was solved again on its own (then
+        under ``"batch"`` in the metrics and in ``log.npz``).
     messages : list of dict
         Time, robot, status and message of the first 100 failed local solves.
     wall_time : float
@@ -155,6 +160,7 @@ class SimulationResult:
     qp_solvers: dict = field(default_factory=dict)
     message_age: Optional[np.ndarray] = None
     comms: Optional[dict] = None
+    batch_fallback: Optional[np.ndarray] = None
     _metrics: Optional[dict] = field(default=None, repr=False)
 
     @property
@@ -199,6 +205,8 @@ class SimulationResult:
         }
         if self.message_age is not None:
             out["message_age"] = self.message_age
+        if self.batch_fallback is not None:
+            out["batch_fallback"] = self.batch_fallback
         return out
 
     def write_csv(self, path) -> None:
@@ -316,6 +324,9 @@ class Simulation:
                     f"solver_factory({i}, cfg) returned {type(solver).__name__}, which has no "
                     "solve(local_problem, warm_start) method (see dmpc.controller.LocalSolver).")
             self.controllers.append(RobotController(i, cfg, solver, U0, avoid=avoid))
+        self.batch: Optional[BatchSolver] = None
+        if cfg.solver.batch:  # one batched solve per step (the robots' solvers: fallback)
+            self.batch = BatchSolver(cfg, [3 * cfg.horizon] * cfg.n_robots)
         self._ran = False
 
     def _initial_states(self) -> np.ndarray:
@@ -367,26 +378,13 @@ class Simulation:
         times = np.arange(T + 1) * Ts
         X = np.empty((T + 1, M, 3))
         X[0] = self.initial_states
-        U = np.zeros((T, M, 3))
-        Uap = np.zeros((T, M, 3))
-        solve_t = np.zeros((T, M))
-        build_t = np.zeros((T, M))
-        nit = np.zeros((T, M), dtype=int)
-        nfev = np.zeros((T, M), dtype=int)
-        nrows = np.zeros((T, M), dtype=int)
-        status = np.empty((T, M), dtype=object)
-        fallback = np.zeros((T, M), dtype=bool)
-        preds_log = np.empty((T, M, Np + 1, 3)) if self.keep_predictions else None
-        plans_log = np.empty((T, M, Np, 3)) if self.keep_predictions else None
-        messages: list = []
-        qp_served: Counter = Counter()
+        log = _StepLog(T, M, Np, self.keep_predictions, self.batch is not None)
         impaired = self.impairments.active
         model = ImpairmentModel(self.impairments, M, Ts, cfg.seed, T + 1) if impaired else None
         transport = InProcessTransport(M, model)
         ages = np.full((T, M, M), np.nan) if impaired else None
         stale_uses = 0
 
-        steps_iter: Any = range(T)
         bar = None
         if progress:
             try:
@@ -398,12 +396,13 @@ class Simulation:
                 bar = None
 
         wall0 = time.perf_counter()
-        for k in steps_iter:
+        for k in range(T):
             t = times[k]
             x = X[k]
             L, refs = self.references_at(t)
             # steps 6-8: predict with the current plans and exchange (unimpaired, the exchange
             # delivers every prediction of this step at once: a plain array, no mailbox)
+            preds: list = []
             if impaired:
                 if k % 64 == 0:
                     for i in range(M):
@@ -412,6 +411,7 @@ class Simulation:
                     transport.publish(_prediction_message(i, k, t, x[i], c.predict(x[i])))
             else:
                 preds = [c.predict(x[i]) for i, c in enumerate(self.controllers)]
+            batched: list = []
             for i in order:
                 ctrl = self.controllers[i]
                 views: list = [None] * M
@@ -428,38 +428,29 @@ class Simulation:
                 if ages is not None:
                     ages[k, i] = used * Ts
                     stale_uses += int(np.sum(used > self.comms.max_age))
+                if self.batch is not None:  # solved below, all together
+                    batched.append((i, data, extra))
+                    continue
                 out = ctrl.step(x[i], refs[i], extra_margin=extra, **data)
                 if gauss_seidel:
                     if impaired:
                         transport.publish(_prediction_message(i, k, t, x[i], out.prediction))
                     else:
                         preds[i] = out.prediction
-                U[k, i] = out.u
-                solve_t[k, i] = out.solve_time
-                build_t[k, i] = out.build_time
-                nit[k, i] = out.nit
-                nfev[k, i] = out.nfev
-                nrows[k, i] = out.n_collision_rows
-                status[k, i] = out.status
-                fallback[k, i] = out.fallback
-                if out.qp_solvers:
-                    qp_served.update(out.qp_solvers)
-                if out.fallback and len(messages) < 100:
-                    messages.append({"time": float(t), "robot": i + 1, "status": out.status,
-                                     "message": out.message[:300]})
-                if preds_log is not None:
-                    preds_log[k, i] = out.prediction
-                    plans_log[k, i] = out.plan  # type: ignore[index]
+                log.record(k, i, t, out)
+            if self.batch is not None:
+                for i, out, refit in self._batch_step(x, refs, batched):
+                    log.record(k, i, t, out, refit)
             # steps 10-11: apply the first inputs with actuator noise, update the states
             for i in range(M):
-                Uap[k, i] = U[k, i] + u_std * u_rng[i].standard_normal(3)
-                X[k + 1, i] = discrete_step(x[i], Uap[k, i], Ts) \
+                log.Uap[k, i] = log.U[k, i] + u_std * u_rng[i].standard_normal(3)
+                X[k + 1, i] = discrete_step(x[i], log.Uap[k, i], Ts) \
                     + s_std * s_rng[i].standard_normal(3)
             if bar is not None:
                 bar.update(1)
                 if k % 20 == 0:
                     fe = self.formation.errors(X[k + 1], self.leader, heading=L[1, 2])
-                    bar.set_postfix(form_err=f"{fe.max():.3f}m", fails=int(fallback.sum()))
+                    bar.set_postfix(form_err=f"{fe.max():.3f}m", fails=int(log.fallback.sum()))
         wall = time.perf_counter() - wall0
         if bar is not None:
             bar.close()
@@ -469,9 +460,40 @@ class Simulation:
                      "max_age_steps": self.comms.max_age, "stale_uses": stale_uses,
                      **age_stats(ages)}
         return self.result_from_arrays(
-            X, U, Uap, solve_t, build_t, nit, nfev, nrows, status, fallback, wall, entropy,
-            messages=messages, predictions=preds_log, plans=plans_log, qp_solvers=dict(qp_served),
-            message_age=ages, comms=comms)
+            X, log.U, log.Uap, log.solve_t, log.build_t, log.nit, log.nfev, log.nrows,
+            log.status, log.fallback, wall, entropy, messages=log.messages,
+            predictions=log.preds, plans=log.plans, qp_solvers=dict(log.qp_served),
+            message_age=ages, comms=comms, batch_fallback=log.refit)
+
+    def _batch_step(self, x: np.ndarray, refs: np.ndarray, batched: list) -> list:
+        """Build every robot's problem, solve them as one batch (:mod:`dmpc.batch`), solve a
+        robot again on its own where its part failed its own KKT test, and apply each answer
+        (the controller's failure policy). Returns ``(robot, StepOutcome, solved again)``."""
+        assert self.batch is not None
+        lps, builds = [], []
+        for i, data, extra in batched:
+            t0 = time.perf_counter()
+            lps.append(self.controllers[i].build(x[i], refs[i], extra_margin=extra, **data))
+            builds.append(time.perf_counter() - t0)
+        prev = [self.controllers[i].prev_result for i, _, _ in batched]
+        parts, error, seconds = self.batch.solve(lps, prev)
+        share = seconds / len(lps)
+        outs = []
+        for (i, _, _), lp, part, tb in zip(batched, lps, parts, builds):
+            ctrl = self.controllers[i]
+            res: Any = part
+            err: Optional[BaseException] = None
+            t_own = 0.0
+            if part is None:  # honest fallback: the robot's own solve, counted
+                t0 = time.perf_counter()
+                warm = getattr(ctrl.prev_result, "state", None)
+                try:
+                    res = ctrl.solver.solve(lp, warm_start=warm)
+                except Exception as exc:  # the run never crashes: count it, fall back
+                    err = exc
+                t_own = time.perf_counter() - t0
+            outs.append((i, ctrl.finish(x[i], lp, res, err, tb, share + t_own), part is None))
+        return outs
 
     def result_from_arrays(self, X, U, Uap, solve_t, build_t, nit, nfev, nrows, status,
                            fallback, wall, entropy, **extra: Any) -> SimulationResult:
@@ -498,6 +520,48 @@ class Simulation:
             collision_rows=nrows, status=status.astype(str), fallback=fallback, wall_time=wall,
             seed_entropy=entropy, leader=self.leader, **extra,
         )
+
+
+class _StepLog:
+    """The per-step arrays of a run, filled robot by robot (:meth:`record`)."""
+
+    def __init__(self, T: int, M: int, Np: int, keep_predictions: bool, batch: bool):
+        self.U = np.zeros((T, M, 3))
+        self.Uap = np.zeros((T, M, 3))
+        self.solve_t = np.zeros((T, M))
+        self.build_t = np.zeros((T, M))
+        self.nit = np.zeros((T, M), dtype=int)
+        self.nfev = np.zeros((T, M), dtype=int)
+        self.nrows = np.zeros((T, M), dtype=int)
+        self.status = np.empty((T, M), dtype=object)
+        self.fallback = np.zeros((T, M), dtype=bool)
+        self.refit = np.zeros((T, M), dtype=bool) if batch else None
+        self.preds = np.empty((T, M, Np + 1, 3)) if keep_predictions else None
+        self.plans = np.empty((T, M, Np, 3)) if keep_predictions else None
+        self.messages: list = []
+        self.qp_served: Counter = Counter()
+
+    def record(self, k: int, i: int, t: float, out: Any, refit: bool = False) -> None:
+        """Robot ``i``'s outcome at step ``k`` (time ``t`` [s]); ``refit``: a batched run
+        solved it again on its own."""
+        self.U[k, i] = out.u
+        self.solve_t[k, i] = out.solve_time
+        self.build_t[k, i] = out.build_time
+        self.nit[k, i] = out.nit
+        self.nfev[k, i] = out.nfev
+        self.nrows[k, i] = out.n_collision_rows
+        self.status[k, i] = out.status
+        self.fallback[k, i] = out.fallback
+        if self.refit is not None:
+            self.refit[k, i] = refit
+        if out.qp_solvers:
+            self.qp_served.update(out.qp_solvers)
+        if out.fallback and len(self.messages) < 100:
+            self.messages.append({"time": float(t), "robot": i + 1, "status": out.status,
+                                  "message": out.message[:300]})
+        if self.preds is not None:
+            self.preds[k, i] = out.prediction
+            self.plans[k, i] = out.plan  # type: ignore[index]
 
 
 def _prediction_message(i: int, k: int, t: float, x: np.ndarray, traj: np.ndarray) -> Message:

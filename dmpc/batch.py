@@ -1,0 +1,396 @@
+"""Batched local solves: the robots' local problems of one step solved together as one NLP.
+
+With the synchronous exchange every robot's local problem at step k uses only what the others
+sent at step k (their predictions under the shifted plans), never what another robot computes
+at step k: the problems of one step are independent. :class:`BatchSolver` solves them together
+as **one** ``sqpkit.Problem`` (``solver.batch = true``):
+
+* variables: the stacked local variables ``x = [x_1; ...; x_R]`` (``R`` robots, ``3 Np`` each);
+* objective: the sum of the local costs; gradient: the stacked local gradients;
+* constraints: the local collision rows stacked (block-diagonal Jacobian), bounds stacked;
+* Hessian approximation: block diagonal, one quasi-Newton matrix per robot
+  (:class:`BlockQuasiNewton`), each updated with its robot's part of the step and of the
+  change in the Lagrangian gradient, which (the Jacobian being block diagonal) is the robot's
+  own: the quasi-Newton model of each robot is the one its own solve would build.
+
+So sqpkit's per-iteration and per-solve Python overhead is paid once per step instead of once
+per robot. What is shared is the SQP's globalisation: one line-search step length, one merit
+penalty, one iteration count for the batch; the iterates therefore differ from the per-robot
+solves', the solutions agree to the KKT tolerance.
+
+Honesty rules:
+
+* **Per-robot KKT test.** A batch that ends ``SUCCESS`` passed the KKT test of the stacked
+  problem, whose scale is the largest robot gradient. Each robot's part is therefore tested
+  again on its own (:func:`sqpkit.kkt_residuals` at its own point, with its own multipliers,
+  against the same ``tol`` and ``constraint_tol``), exactly the test its own solve would pass.
+* **Fallback.** A robot whose part fails that test (or all of them, when the batch fails or
+  raises) is solved again on its own by its robot's local solver, from the same initial guess
+  and warm start it would have had; counted per robot (``SimulationResult.batch_fallback``,
+  ``metrics['batch']``) and never silent. In real-time mode a batch that stops on its
+  iteration budget hands each robot its part, as a per-robot solve would (the controller
+  applies it if it is feasible).
+* **Timing.** The batch solve's time is shared out equally among its robots (the per
+  robot-step time of the log); a robot solved again on its own adds its own solve's time.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any, Optional, Sequence
+
+import numpy as np
+
+from .errors import ConfigError
+from .problem import LocalProblem
+
+__all__ = ["BlockQuasiNewton", "BatchProblem", "BatchSolver", "RobotPart",
+           "BATCH_HESSIANS", "check_batch_options"]
+
+#: dmpc Hessian choices a batch runs (quasi-Newton, one block per robot).
+BATCH_HESSIANS = ("bfgs", "sr1")
+
+
+def check_batch_options(solver: Any, exchange: str) -> None:
+    """Raise :class:`~dmpc.errors.ConfigError` if ``solver.batch`` cannot run with these
+    settings (``solver``: a :class:`~dmpc.config.SolverConfig`; ``exchange``:
+    ``controller.exchange``). Each message names the option and the fix."""
+    if not solver.batch:
+        return
+    if exchange != "synchronous":
+        raise ConfigError(
+            f"solver.batch = true needs controller.exchange = 'synchronous' (got {exchange!r}): "
+            "with the Gauss-Seidel exchange a robot's problem depends on the fresh prediction of "
+            "the robots solved before it in the same step, so the problems of one step are not "
+            "independent. Set solver.batch = false, or controller.exchange = 'synchronous'.")
+    if solver.formulation != "condensed":
+        raise ConfigError(
+            "solver.batch = true solves the condensed local problems; set solver.formulation = "
+            f"'condensed' (got {solver.formulation!r}) or solver.batch = false.")
+    if solver.hessian not in BATCH_HESSIANS:
+        raise ConfigError(
+            f"solver.batch = true runs a quasi-Newton Hessian per robot ({list(BATCH_HESSIANS)});"
+            f" got solver.hessian = {solver.hessian!r}. Set solver.hessian = 'bfgs' or "
+            "solver.batch = false.")
+    if solver.gradient != "analytic":
+        raise ConfigError(
+            "solver.batch = true needs solver.gradient = 'analytic' (forward differences of the "
+            f"stacked problem would cost every robot's function per variable of all robots); got "
+            f"{solver.gradient!r}. Set solver.gradient = 'analytic' or solver.batch = false.")
+    if solver.max_time is not None:
+        raise ConfigError(
+            "solver.batch = true does not take solver.max_time (a time budget is per local "
+            "solve, and a batch is several); give solver.max_iter for real-time mode, or set "
+            "solver.batch = false.")
+
+
+# ---------------------------------------------------------------------------- the Hessian
+def _strategy_base() -> type:
+    import sqpkit
+
+    return sqpkit.HessianStrategy
+
+
+class BlockQuasiNewton(_strategy_base()):  # type: ignore[misc]
+    """Block-diagonal quasi-Newton Hessian (dense), one ``sqpkit.BFGS`` (or ``sqpkit.SR1``)
+    matrix per block of consecutive variables (a robot's), for sqpkit's dense path.
+
+    Each block keeps the rules of its own strategy (first-step scaling, Powell damping or SR1
+    skipping, the divergence restart); the restarts the line search asks for (a failed search,
+    repeated short steps) are applied to every block, as the search is shared. A warm-start
+    matrix ``B0`` gives each block its diagonal block; a block of ``B0`` that is all zeros
+    starts from sqpkit's scaled identity instead (what a robot without a previous result and
+    ``solver.quasi_newton_init = 'identity'`` starts from).
+
+    (``sqpkit.BlockBFGS`` is the same idea for sqpkit's sparse path: it hands the QP a sparse
+    matrix, which the dense backends, DAQP among them, do not take.)
+
+    Parameters
+    ----------
+    sizes : sequence of int
+        Block sizes, in variable order (their sum is the problem's ``n``).
+    kind : {'bfgs', 'sr1'}
+        The quasi-Newton update of every block.
+    """
+
+    exact = False
+
+    def __init__(self, sizes: Sequence[int], kind: str = "bfgs"):
+        if kind not in BATCH_HESSIANS:
+            raise ValueError(f"kind={kind!r}; choose one of {list(BATCH_HESSIANS)}.")
+        self.sizes = tuple(int(b) for b in sizes)
+        if not self.sizes or min(self.sizes) < 1:
+            raise ValueError(f"sizes must be positive block sizes; got {sizes!r}.")
+        self.kind = kind
+        ends = np.cumsum(self.sizes)
+        self.slices = [slice(int(e - b), int(e)) for b, e in zip(self.sizes, ends)]
+        self.n = int(ends[-1])
+        self.blocks: list[Any] = []
+
+    def _new_block(self) -> Any:
+        import sqpkit
+
+        return sqpkit.BFGS() if self.kind == "bfgs" else sqpkit.SR1()
+
+    def initialize(self, n: int, B0: Optional[np.ndarray] = None) -> None:
+        if n != self.n:
+            raise ValueError(f"BlockQuasiNewton has blocks for n = {self.n}; the problem has "
+                             f"n = {n}.")
+        self.blocks = []
+        for sl in self.slices:
+            blk = self._new_block()
+            b0 = None if B0 is None else np.asarray(B0[sl, sl], dtype=float)
+            blk.initialize(sl.stop - sl.start, None if b0 is None or not b0.any() else b0)
+            self.blocks.append(blk)
+
+    def matrix(self, ev: Any, it: Any, lam: np.ndarray) -> Optional[np.ndarray]:
+        B = np.zeros((self.n, self.n))
+        for sl, blk in zip(self.slices, self.blocks):
+            Bk = blk.matrix(ev, it, lam)  # (restarts a diverged block itself)
+            if Bk is None:
+                return None
+            B[sl, sl] = Bk
+        return B
+
+    def update_from(self, old: Any, new: Any, lam: np.ndarray) -> None:
+        # the change of the Lagrangian gradient at the new multipliers (block-diagonal J: each
+        # block's part is its robot's own)
+        y = new.g - old.g - (new.J - old.J).T @ lam if lam.size else new.g - old.g
+        s = new.x - old.x
+        for sl, blk in zip(self.slices, self.blocks):
+            blk.update(s[sl], y[sl])
+
+    def restart_after_failed_search(self, all_nonfinite: bool) -> bool:
+        return any([blk.restart_after_failed_search(all_nonfinite) for blk in self.blocks])
+
+    def note_step(self, alpha: float) -> None:
+        for blk in self.blocks:
+            blk.note_step(alpha)
+
+    def expects_restart(self, alpha: float) -> bool:
+        return any(blk.expects_restart(alpha) for blk in self.blocks)
+
+    def warm_matrix(self) -> Optional[np.ndarray]:
+        if not self.blocks:
+            return None
+        B = np.zeros((self.n, self.n))
+        for sl, blk in zip(self.slices, self.blocks):
+            B[sl, sl] = blk.B
+        return B
+
+
+# ---------------------------------------------------------------------------- the problem
+class BatchProblem:
+    """The stacked NLP of several robots' local problems (see the module docstring).
+
+    Parameters
+    ----------
+    lps : sequence of LocalProblem
+        The robots' problems of one step (condensed, analytic gradient).
+
+    Attributes
+    ----------
+    slices : list of slice
+        Each robot's variables in the stacked ``x``.
+    row_slices : list of slice
+        Each robot's collision rows in the stacked constraint (empty slice: none).
+    problem : sqpkit.Problem
+        The stacked problem.
+    x0, lb, ub : ndarray, shape (n,)
+    """
+
+    def __init__(self, lps: Sequence[LocalProblem]):
+        import sqpkit
+        from scipy.optimize import Bounds
+
+        self.lps = list(lps)
+        sizes = [lp.n for lp in self.lps]
+        ends = np.cumsum(sizes)
+        self.n = int(ends[-1])
+        self.slices = [slice(int(e - b), int(e)) for b, e in zip(sizes, ends)]
+        rows = [lp.collision.m if lp.collision is not None else 0 for lp in self.lps]
+        rends = np.cumsum(rows)
+        self.m = int(rends[-1])
+        self.row_slices = [slice(int(e - r), int(e)) for r, e in zip(rows, rends)]
+        self._with_rows = [(i, lp) for i, lp in enumerate(self.lps) if lp.collision is not None]
+        self.x0 = np.concatenate([lp.x0 for lp in self.lps])
+        self.lb = np.concatenate([lp.lb for lp in self.lps])
+        self.ub = np.concatenate([lp.ub for lp in self.lps])
+        cons = []
+        if self.m:
+            cons = [{"type": "ineq", "fun": self.cons, "jac": self.cons_jac}]
+        self.problem = sqpkit.Problem(self.fun, self.n, jac=self.jac,
+                                      bounds=Bounds(self.lb, self.ub), constraints=cons)
+
+    def fun(self, x: np.ndarray) -> float:
+        """Sum of the local costs."""
+        return float(sum(lp.cost.fun(x[sl]) for lp, sl in zip(self.lps, self.slices)))
+
+    def jac(self, x: np.ndarray) -> np.ndarray:
+        """Stacked local gradients, shape (n,)."""
+        return np.concatenate([lp.cost.jac(x[sl]) for lp, sl in zip(self.lps, self.slices)])
+
+    def cons(self, x: np.ndarray) -> np.ndarray:
+        """Stacked collision rows, shape (m,) (``>= 0`` feasible)."""
+        return np.concatenate([lp.collision.fun(x[self.slices[i]])  # type: ignore[union-attr]
+                               for i, lp in self._with_rows])
+
+    def cons_jac(self, x: np.ndarray) -> np.ndarray:
+        """Block-diagonal Jacobian of the stacked rows, shape (m, n)."""
+        J = np.zeros((self.m, self.n))
+        for i, lp in self._with_rows:
+            sl = self.slices[i]
+            J[self.row_slices[i], sl] = lp.collision.jac(x[sl])  # type: ignore[union-attr]
+        return J
+
+    def robot_kkt(self, i: int, x: np.ndarray, lam: np.ndarray, z: np.ndarray) -> Any:
+        """Robot ``i``'s own KKT residuals (``sqpkit.KKTMeasure``) at its part ``x`` of a
+        solution, with its multipliers ``lam`` (its rows) and ``z`` (its bounds)."""
+        import sqpkit
+
+        lp = self.lps[i]
+        g = lp.cost.jac(x)
+        if lp.collision is not None:
+            c, J = lp.collision.fun(x), lp.collision.jac(x)
+        else:
+            c, J = np.zeros(0), np.zeros((0, lp.n))
+        return sqpkit.kkt_residuals(g, J, c, np.zeros(c.size), np.full(c.size, np.inf), x,
+                                    lp.lb, lp.ub, lam, z)
+
+
+# ---------------------------------------------------------------------------- the solver
+@dataclass
+class RobotPart:
+    """One robot's part of a batched solve: what the controller needs of a local result.
+
+    ``success`` is the robot's own KKT test; ``state`` a ``sqpkit.WarmStart`` with the
+    robot's block of the quasi-Newton matrix, its multipliers and its part of the last step (the
+    next step's warm start, batched or on its own); ``nit``, ``nfev`` are the batch's (each
+    robot's functions were evaluated that often).
+    """
+
+    x: np.ndarray
+    success: bool
+    status: Any
+    message: str
+    nit: int
+    nfev: int
+    maxcv: float
+    kkt: Any
+    state: Any
+    qp_solvers: Any = None
+
+
+class BatchSolver:
+    """One ``sqpkit.SQP`` that solves the local problems of one step together.
+
+    Parameters
+    ----------
+    cfg : ScenarioConfig
+        The scenario (``solver`` section: QP backend, tolerance, iteration limit, Hessian).
+    sizes : sequence of int
+        Variables per robot of the batch (``3 Np`` each).
+    """
+
+    def __init__(self, cfg: Any, sizes: Sequence[int]):
+        import sqpkit
+
+        s = cfg.solver
+        self.cfg = cfg
+        self.sizes = tuple(sizes)
+        self.tol = s.tol
+        self.hessian = BlockQuasiNewton(self.sizes, s.hessian)
+        self.sqp = sqpkit.SQP(qp_solver=s.qp_solver, hessian=self.hessian, tol=s.tol,
+                              max_iter=s.max_iter)
+        self.constraint_tol = self.sqp.options.constraint_tol
+        self.real_time = s.real_time
+        self.quasi_newton_init = s.quasi_newton_init
+        self.batches = 0
+        self.batch_failures = 0
+
+    def warm_start(self, lps: Sequence[LocalProblem], prev: Sequence[Any]) -> Any:
+        """The stacked warm start from each robot's previous answer (``prev[i]``: a result with
+        a ``state``, or None): its quasi-Newton block (without one, the Gauss-Newton matrix at
+        its initial guess, or the identity start with ``quasi_newton_init = 'identity'``),
+        multipliers where their size fits its rows (else zeros), bound multipliers and step."""
+        import sqpkit
+
+        n = sum(lp.n for lp in lps)
+        B = np.zeros((n, n))
+        lam, z, d = [], [], []
+        o = 0
+        for lp, p in zip(lps, prev):
+            sl = slice(o, o + lp.n)
+            o += lp.n
+            st = getattr(p, "state", None) if p is not None else None
+            m = lp.collision.m if lp.collision is not None else 0
+            Bi = st.sized("B", (lp.n, lp.n)) if st is not None else None
+            if Bi is not None:
+                B[sl, sl] = Bi
+            elif self.quasi_newton_init == "gauss-newton":
+                B[sl, sl] = lp.cost.hess_gn(lp.x0)
+            li = st.sized("lam", (m,)) if st is not None else None
+            zi = st.sized("z", (lp.n,)) if st is not None else None
+            di = st.sized("d", (lp.n,)) if st is not None else None
+            lam.append(np.zeros(m) if li is None else li)
+            z.append(np.zeros(lp.n) if zi is None else zi)
+            d.append(np.zeros(lp.n) if di is None else di)
+        return sqpkit.WarmStart(B=B, lam=np.concatenate(lam), z=np.concatenate(z),
+                                d=np.concatenate(d))
+
+    def solve(self, lps: Sequence[LocalProblem], prev: Sequence[Any]
+              ) -> tuple[list[Optional[RobotPart]], Optional[BaseException], float]:
+        """Solve the problems ``lps`` together, warm-started from ``prev``.
+
+        Returns
+        -------
+        parts : list of RobotPart or None
+            Each robot's part; None where it must be solved again on its own (its part failed
+            its own KKT test, or the batch failed without a usable part).
+        error : Exception or None
+            What the batch raised (then every part is None).
+        seconds : float
+            Wall time of the batched solve (building the stacked problem included).
+        """
+        t0 = time.perf_counter()
+        self.batches += 1
+        try:
+            bp = BatchProblem(lps)
+            res = self.sqp.solve(bp.problem, bp.x0, warm_start=self.warm_start(lps, prev))
+            parts = self._split(bp, res)
+        except Exception as exc:  # a failed batch falls back per robot, counted
+            self.batch_failures += 1
+            return [None] * len(lps), exc, time.perf_counter() - t0
+        if not res.success:
+            self.batch_failures += 1
+        return parts, None, time.perf_counter() - t0
+
+    def _split(self, bp: BatchProblem, res: Any) -> list[Optional[RobotPart]]:
+        """Each robot's part of ``res``, tested on its own (None: to be solved again)."""
+        import sqpkit
+
+        lam_all = res.multipliers[0] if bp.m else np.zeros(0)
+        B = res.state.B
+        d = res.state.d
+        budget = self.real_time and res.status in (sqpkit.Status.MAX_ITER,)
+        parts: list[Optional[RobotPart]] = []
+        for i, lp in enumerate(bp.lps):
+            sl, rs = bp.slices[i], bp.row_slices[i]
+            x = res.x[sl].copy()
+            lam, z = lam_all[rs].copy(), res.bound_multipliers[sl].copy()
+            kkt = bp.robot_kkt(i, x, lam, z)
+            # the robot's own test decides (a KKT point of its problem whatever the batch's
+            # status: the batch's best point with the multipliers returned with it)
+            ok = bool(kkt.holds(self.tol, self.constraint_tol))
+            if not ok and not budget:
+                parts.append(None)
+                continue
+            state = sqpkit.WarmStart(B=None if B is None else B[sl, sl].copy(), lam=lam, z=z,
+                                     d=None if d is None else d[sl].copy())
+            status = sqpkit.Status.SUCCESS if ok else res.status
+            parts.append(RobotPart(x=x, success=ok, status=status,
+                                   message=status.message, nit=int(res.nit),
+                                   nfev=int(res.nfev), maxcv=float(kkt.feasibility), kkt=kkt,
+                                   state=state, qp_solvers=res.qp_solvers))
+        return parts
