@@ -375,7 +375,7 @@ class BatchSolver:
         d = res.state.d
         budget = self.real_time and res.status in (sqpkit.Status.MAX_ITER,)
         parts: list[Optional[RobotPart]] = []
-        for i, lp in enumerate(bp.lps):
+        for i in range(len(bp.lps)):
             sl, rs = bp.slices[i], bp.row_slices[i]
             x = res.x[sl].copy()
             lam, z = lam_all[rs].copy(), res.bound_multipliers[sl].copy()
