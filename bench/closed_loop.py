@@ -128,6 +128,27 @@ class _Split:
         return res
 
 
+class _BatchSplit:
+    """Wraps a ``dmpc.batch.BatchSolver``: per batched solve, the process CPU time and the
+    time in user functions and in the QP solver, shared equally among the batch's robots,
+    go to ``log`` once per robot (as :class:`_Split` logs a robot's own solve)."""
+
+    def __init__(self, inner: Any, log: list):
+        self.inner = inner
+        self.log = log
+
+    def solve(self, lps: Any, prev: Any) -> Any:
+        c0 = time.process_time()
+        out = self.inner.solve(lps, prev)
+        cpu = time.process_time() - c0
+        t = self.inner.last_time or {}
+        r = max(len(lps), 1)
+        ev = float(t["eval"]) / r if t.get("eval") is not None else None
+        qp = float(t["qp"]) / r if t.get("qp") is not None else None
+        self.log.extend([(cpu / r, ev, qp)] * r)
+        return out
+
+
 class _Cold:
     """A dmpc local solver that ignores the warm start it is offered."""
 
@@ -146,6 +167,8 @@ def closed_loop_config(spec: SolverSpec, cfg: Any) -> Any:
     changes: dict[str, Any] = {"solver.gradient": gradient}
     if spec.family == "sqpkit":
         changes.update({"solver.hessian": hessian, "solver.qp_solver": spec.qp})
+        if spec.batch:
+            changes["solver.batch"] = True
     return cfg.replace(**changes)
 
 
@@ -215,7 +238,10 @@ def run_closed_loop(spec: SolverSpec, payload: dict) -> dict:
     made: list = []
     split: list = []
     t0 = time.perf_counter()
-    res = dmpc.run(cfg, solver_factory=solver_factory(spec, cfg, made, split))
+    sim = dmpc.Simulation(cfg, solver_factory=solver_factory(spec, cfg, made, split))
+    if sim.batch is not None:  # solver.batch: the batched solves, timed the same way
+        sim.batch = _BatchSplit(sim.batch, split)  # type: ignore[assignment]
+    res = sim.run()
     wall = time.perf_counter() - t0
     rows = [r for s in made for r in s.rows_used]
     m = res.metrics
@@ -244,4 +270,6 @@ def run_closed_loop(spec: SolverSpec, payload: dict) -> dict:
         "t_cpu_p95": float(np.percentile([c for c, _, _ in split], 95)),
         "t_eval_median": _median_or_none([e for _, e, _ in split]),
         "t_qp_median": _median_or_none([q for _, _, q in split]),
+        "batch_solved_again": int(np.sum(res.batch_fallback))
+        if res.batch_fallback is not None else None,
     }

@@ -129,6 +129,10 @@ class SolverSpec:
     jit : bool
         CasADi functions compiled just in time (``jit=True``, ``compiler='shell'``, gcc
         ``-O3``), once per solver structure, before the timed solves.
+    batch : bool
+        sqpkit in the DMPC closed loop: the robots' local problems of one step solved together
+        as one batched NLP (``solver.batch``, :mod:`dmpc.batch`); per robot-step times are the
+        batch's shared equally among its robots.
     """
 
     name: str
@@ -139,6 +143,7 @@ class SolverSpec:
     warm: bool = False
     tuned: bool = False
     jit: bool = False
+    batch: bool = False
 
     def applies(self, nlp_hess_kind: Optional[str], sequence: bool) -> bool:
         """Whether this configuration runs on a problem (second-order modes need the matching

@@ -38,6 +38,9 @@ BASE = [
     ("SLSQP, analytic gradient", "slsqp-an"),
     ("sqpmethod, previous bench set-up (qrqp, tol 1e-8, all row slots)", "sqpmethod-gn-warm"),
 ]
+#: (label, spec name) of sqpkit's default settings with the robots' problems of a step batched.
+BATCHED = ("sqpkit batched (solver.batch): DAQP per robot block, BFGS per robot, warm",
+           "sqpkit-daqp-an-bfgs-warm-batch")
 #: sqpmethod's QP solvers, all measured (``tuned`` configurations).
 QPSOLS = ("qrqp", "qpoases", "hpipm", "osqp", "daqp")
 #: QP solvers of the JIT-compiled sqpmethod (the compiled reference).
@@ -53,6 +56,9 @@ def configurations(quick: bool = False) -> list[tuple[str, Any]]:
     specs = all_specs()
     out = [(lab, specs[name]) for lab, name in BASE
            if specs.get(name) is not None]
+    # the batched solve (dmpc's solver.batch): one sqpkit solve for all robots of a step
+    out.insert(1, (BATCHED[0], SolverSpec(BATCHED[1], "sqpkit", "analytic", "bfgs", "daqp",
+                                           warm=True, batch=True)))
     if casadi_available():
         for qp in QPSOLS:
             out.append((f"sqpmethod, Gauss-Newton, {qp}, tuned",
@@ -66,9 +72,35 @@ def configurations(quick: bool = False) -> list[tuple[str, Any]]:
                         SolverSpec(f"sqpmethod-{qp}-an-gn-warm-tuned-jit", "sqpmethod",
                                    "analytic", "gn", qp, warm=True, tuned=True, jit=True)))
     if quick:
-        keep = ("sqpkit-daqp-an-bfgs-warm", "slsqp-an", "sqpmethod-gn-warm",
+        keep = ("sqpkit-daqp-an-bfgs-warm", BATCHED[1], "slsqp-an", "sqpmethod-gn-warm",
                 "sqpmethod-daqp-an-gn-warm-tuned", "ipopt-an-exact-warm-tuned")
         out = [(lab, s) for lab, s in out if s.name in keep]
+    return out
+
+
+def _verdict(form: str, who: str, rows: list, ref_t: float, ref_c: float, ref_rms: float,
+             failures: int) -> list[str]:
+    """The target's lines for one sqpkit configuration ``who`` (its wall and CPU medians
+    ``ref_t``, ``ref_c`` [s], its formation RMS [m]) against the strongest non-JIT and the
+    fastest JIT-compiled sqpmethod of formulation ``form``."""
+    out = []
+    for kind, jit in (("the strongest sqpmethod", False), ("JIT-compiled sqpmethod", True)):
+        for clock_name, col, ref_v in (("wall", 2, ref_t), ("CPU", 4, ref_c)):
+            group = [row for row in rows if row[1].family == "sqpmethod"
+                     and row[1].jit == jit and row[6]["failures"] == 0]
+            if not group:
+                continue
+            best = min(group, key=lambda g: g[col])
+            v = best[col]
+            drms = 100 * (ref_rms / best[6]["formation_rms"] - 1)
+            out.append(
+                f"* `--collision {form}`, {who}, {clock_name} time, against {kind} ({best[0]}, "
+                f"{1e3 * v:.3f} ms): {1e3 * ref_v:.3f} ms = **{ref_v / v:.2f}x** its time: "
+                + ("**no slower**" if ref_v <= v else
+                   f"**slower by {100 * (ref_v / v - 1):.0f} %**")
+                + f"; formation RMS {drms:+.1f} % against it ("
+                + ("within" if abs(drms) <= 5 else "outside") + " 5 %)"
+                + (f"; {failures} fallbacks" if failures else ""))
     return out
 
 
@@ -138,7 +170,14 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
          "active: its mean is the smallest); eval / QP = median per robot-step time in user "
          "functions / the QP solver; wall = the solve call's wall-clock time as dmpc logs it, "
          "CPU = the process CPU time (`time.process_time`) of the same call (both include "
-         "the two clock reads around it, a few us, for every configuration)"])
+         "the two clock reads around it, a few us, for every configuration)",
+         "**Batched** (`solver.batch`, `dmpc/batch.py`): the 5 robots' local problems of a "
+         "step solved as one sqpkit problem (stacked variables, block-diagonal Jacobian, one "
+         "BFGS block per robot, the QP solved block by block with DAQP); its per robot-step "
+         "time is the batch's time divided by 5, its it. and f-evals are the batch's (every "
+         "robot's functions are evaluated that often); every robot's part passes its own KKT "
+         "test (`tol=1e-6`, `constraint_tol=1e-8`) or is solved again on its own (counted: "
+         "'solved again' in the fallbacks column)"])
     verdict: list[str] = []
     panels: dict[str, list] = {"wall": [], "cpu": []}
     for form in forms:
@@ -173,28 +212,19 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                 + f" | {1e3 * c:.3f} | {1e3 * cp:.3f} | {c / ref_c:.2f} "
                 f"| {r0['nit_mean']:.2f} | {r0['nfev_mean']:.2f} | {n_rows:.1f} | "
                 f"{_ms(te)} | {_ms(tq)} | {1e3 * r0['formation_rms']:.2f} | "
-                f"{100 * (r0['formation_rms'] / ref_rms - 1):+.1f} % | {r0['failures']} |")
+                f"{100 * (r0['formation_rms'] / ref_rms - 1):+.1f} % | {r0['failures']}"
+                + (f" ({r0['batch_solved_again']} solved again)"
+                   if r0.get("batch_solved_again") is not None else "") + " |")
         lines.append("")
         panels["wall"].append((f"--collision {form}: wall time", [
             (lab, 1e3 * t, 1e3 * tp) for lab, _, t, tp, _, _, _ in rows]))
         panels["cpu"].append((f"--collision {form}: CPU time", [
             (lab, 1e3 * c, 1e3 * cp) for lab, _, _, _, c, cp, _ in rows]))
-        for kind, jit in (("the strongest sqpmethod", False), ("JIT-compiled sqpmethod", True)):
-            for clock_name, col, ref_v in (("wall", 2, ref_t), ("CPU", 4, ref_c)):
-                group = [row for row in rows if row[1].family == "sqpmethod"
-                         and row[1].jit == jit and row[6]["failures"] == 0]
-                if not group:
-                    continue
-                best = min(group, key=lambda g: g[col])
-                v = best[col]
-                drms = 100 * (best[6]["formation_rms"] / ref_rms - 1)
-                verdict.append(
-                    f"* `--collision {form}`, {clock_name} time, against {kind} ({best[0]}, "
-                    f"{1e3 * v:.3f} ms): sqpkit {1e3 * ref_v:.3f} ms = **{ref_v / v:.2f}x** its "
-                    "time: " + ("**no slower**" if ref_v <= v else
-                                f"**slower by {100 * (ref_v / v - 1):.0f} %**")
-                    + f"; formation RMS {drms:+.1f} % ("
-                    + ("within" if abs(drms) <= 5 else "outside") + " 5 %)")
+        batched = [row for row in rows if row[1].batch]
+        for who, (_, _, who_t, _, who_c, _, who_r0) in \
+                [("sqpkit (default, per robot)", rows[0])] + [(f"{b[0]}", b) for b in batched]:
+            who_rms = who_r0["formation_rms"]
+            verdict += _verdict(form, who, rows, who_t, who_c, who_rms, who_r0["failures"])
     figs = {k: study.bar_figure(args.out.parent / "figures" / f"{args.out.stem}"
                                 f"{'' if k == 'wall' else '_cpu'}.png", v,
                                 f"per robot-step solve {k} time [ms] (bar: median, line: p95)",

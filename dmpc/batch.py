@@ -45,7 +45,7 @@ import numpy as np
 from .errors import ConfigError
 from .problem import LocalProblem
 
-__all__ = ["BlockQuasiNewton", "BatchProblem", "BatchSolver", "RobotPart",
+__all__ = ["BlockQuasiNewton", "BlockQP", "BatchProblem", "BatchSolver", "RobotPart",
            "BATCH_HESSIANS", "check_batch_options"]
 
 #: dmpc Hessian choices a batch runs (quasi-Newton, one block per robot).
@@ -180,6 +180,77 @@ class BlockQuasiNewton(_strategy_base()):  # type: ignore[misc]
         return B
 
 
+# ---------------------------------------------------------------------------- the QP
+def _backend_base() -> type:
+    import sqpkit
+
+    return sqpkit.QPBackend
+
+
+class BlockQP(_backend_base()):  # type: ignore[misc]
+    """A QP backend that solves a block-separable QP block by block with another backend.
+
+    The batch's QP subproblem is separable: its Hessian and its constraint Jacobian are block
+    diagonal over the robots and the bounds are per variable, so it is the robots' own QPs side
+    by side, and solving each on its own (with its part of the dual warm start) gives the same
+    solution at a fraction of the cost of one dense QP of all the variables (a dense QP solver's
+    work grows with the cube of its size). A QP of any other shape (sqpkit's elastic QP, with
+    its extra variables) goes to the inner backend whole. Answers are stacked in sqpkit's
+    convention; sqpkit checks them as any backend's.
+
+    Parameters
+    ----------
+    inner : str or None
+        The sqpkit backend that solves each block (None: sqpkit's default, DAQP).
+    """
+
+    def __init__(self, inner: Optional[str] = None):
+        import sqpkit
+
+        super().__init__()
+        self.inner = sqpkit.qp.make_backend(sqpkit.DEFAULT_BACKEND if inner is None else inner)
+        self.name = self.inner.name
+        self.warm_start = self.inner.warm_start
+        self.slices: list[slice] = []
+        self.row_slices: list[slice] = []
+        self.n = self.m = 0
+        self.whole = 0  # QPs solved whole (another shape: the elastic QP)
+
+    def set_blocks(self, slices: Sequence[slice], row_slices: Sequence[slice]) -> None:
+        """The blocks of the next QPs: each block's variables and rows."""
+        self.slices, self.row_slices = list(slices), list(row_slices)
+        self.n = self.slices[-1].stop if self.slices else 0
+        self.m = self.row_slices[-1].stop if self.row_slices else 0
+
+    def set_time_limit(self, seconds: Optional[float]) -> None:
+        super().set_time_limit(seconds)
+        self.inner.set_time_limit(seconds)
+
+    def solve(self, qp: Any, x0: Any = None, lam0: Any = None, z0: Any = None) -> Any:
+        from sqpkit.qp import QPAnswer, QPData
+
+        n, m = qp.n, qp.m
+        if n != self.n or m != self.m or not self.slices:
+            self.whole += 1
+            return self.inner.solve(qp, x0, lam0, z0)
+        x, lam, z = np.empty(n), np.empty(m), np.empty(n)
+        seconds = 0.0
+        for sl, rs in zip(self.slices, self.row_slices):
+            rows = slice(n + rs.start, n + rs.stop)
+            sub = QPData.stacked(qp.P[sl, sl], qp.q[sl], qp.C[rs, sl],
+                                 np.concatenate((qp.lo[sl], qp.lo[rows])),
+                                 np.concatenate((qp.up[sl], qp.up[rows])))
+            ans = self.inner.solve(sub, None if x0 is None else x0[sl],
+                                   None if lam0 is None else lam0[rs],
+                                   None if z0 is None else z0[sl])
+            seconds += ans.solve_time
+            if not ans.found or ans.x is None or ans.lam is None or ans.z is None:
+                return QPAnswer(False, backend=self.name, solve_time=seconds,
+                                extras={"block": sl, **ans.extras})
+            x[sl], lam[rs], z[sl] = ans.x, ans.lam, ans.z
+        return QPAnswer(True, x=x, lam=lam, z=z, backend=self.name, solve_time=seconds)
+
+
 # ---------------------------------------------------------------------------- the problem
 class BatchProblem:
     """The stacked NLP of several robots' local problems (see the module docstring).
@@ -301,13 +372,16 @@ class BatchSolver:
         self.sizes = tuple(sizes)
         self.tol = s.tol
         self.hessian = BlockQuasiNewton(self.sizes, s.hessian)
-        self.sqp = sqpkit.SQP(qp_solver=s.qp_solver, hessian=self.hessian, tol=s.tol,
+        self.qp = BlockQP(s.qp_solver)
+        self.sqp = sqpkit.SQP(qp_solver=self.qp, hessian=self.hessian, tol=s.tol,
                               max_iter=s.max_iter)
         self.constraint_tol = self.sqp.options.constraint_tol
         self.real_time = s.real_time
         self.quasi_newton_init = s.quasi_newton_init
         self.batches = 0
         self.batch_failures = 0
+        #: ``SQPResult.time`` of the last batched solve (None before one, or when it raised)
+        self.last_time: Optional[dict] = None
 
     def warm_start(self, lps: Sequence[LocalProblem], prev: Sequence[Any]) -> Any:
         """The stacked warm start from each robot's previous answer (``prev[i]``: a result with
@@ -355,9 +429,12 @@ class BatchSolver:
         """
         t0 = time.perf_counter()
         self.batches += 1
+        self.last_time = None
         try:
             bp = BatchProblem(lps)
+            self.qp.set_blocks(bp.slices, bp.row_slices)
             res = self.sqp.solve(bp.problem, bp.x0, warm_start=self.warm_start(lps, prev))
+            self.last_time = dict(res.time)
             parts = self._split(bp, res)
         except Exception as exc:  # a failed batch falls back per robot, counted
             self.batch_failures += 1
