@@ -1,0 +1,184 @@
+"""solver.batch: the robots' local problems of one step solved as one batched sqpkit problem."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import dmpc
+import sqpkit
+from dmpc.batch import BatchProblem, BatchSolver, BlockQP, BlockQuasiNewton
+from dmpc.errors import ConfigError
+
+
+def _rms(res) -> float:
+    return float(np.mean(list(res.metrics["formation_rms"].values())))
+
+
+def _step0_problems(cfg):
+    """Every robot's local problem of step 0 (as the simulation builds them)."""
+    sim = dmpc.Simulation(cfg)
+    x = sim.initial_states
+    L, refs = sim.references_at(0.0)
+    preds = [c.predict(x[i]) for i, c in enumerate(sim.controllers)]
+    from dmpc.transport.base import exchange_data
+
+    lps = []
+    for i, c in enumerate(sim.controllers):
+        views = [(preds[j], 0) if j != i else None for j in range(cfg.n_robots)]
+        data, extra, _ = exchange_data(i, views, sim._pairs[i], c.avoid, sim.formation,
+                                       L[:, 2], sim.comms)
+        lps.append(c.build(x[i], refs[i], extra_margin=extra, **data))
+    return sim, lps
+
+
+@pytest.mark.parametrize("collision", ["constraint", "penalty"])
+def test_batched_closed_loop_matches_per_robot(collision):
+    cfg = dmpc.load_scenario("circle", duration=6.0, metrics_skip=1.0,
+                             **{"controller.collision": collision})
+    per_robot = dmpc.run(cfg)
+    batched = dmpc.run(cfg.replace(**{"solver.batch": True}))
+    assert batched.metrics["failures"] == per_robot.metrics["failures"] == 0
+    assert abs(_rms(batched) / _rms(per_robot) - 1.0) < 0.03
+    assert batched.metrics["min_distance"] > cfg.d_safe
+    b = batched.metrics["batch"]
+    assert b["robot_steps"] == batched.fallback.size
+    assert batched.batch_fallback is not None and batched.batch_fallback.shape == (
+        batched.steps, cfg.n_robots)
+    assert b["solved_again"] == int(batched.batch_fallback.sum())
+    assert "batch" not in per_robot.metrics and per_robot.batch_fallback is None
+
+
+def test_every_robot_part_passes_its_own_kkt_test():
+    cfg = dmpc.load_scenario("circle", **{"solver.batch": True})
+    sim, lps = _step0_problems(cfg)
+    solver = BatchSolver(cfg, [lp.n for lp in lps])
+    parts, error, seconds = solver.solve(lps, [None] * len(lps))
+    assert error is None and seconds > 0.0
+    bp = BatchProblem(lps)
+    for i, (lp, part) in enumerate(zip(lps, parts)):
+        assert part is not None and part.success
+        lam = part.state.lam
+        kkt = bp.robot_kkt(i, part.x, lam, part.state.z)
+        assert kkt.scaled_stationarity <= cfg.solver.tol
+        assert kkt.scaled_complementarity <= cfg.solver.tol
+        assert kkt.feasibility_scaled <= 1e-8
+        # the same minimiser as the robot's own solve (to the KKT tolerance)
+        own = dmpc.make_local_solver(cfg).solve(lp)
+        assert own.success
+        assert np.max(np.abs(own.x - part.x)) < 1e-3
+        assert abs(lp.cost.fun(own.x) - lp.cost.fun(part.x)) <= 1e-6 * max(
+            1.0, abs(lp.cost.fun(own.x)))
+
+
+def test_a_part_failing_its_kkt_test_is_solved_again_and_counted(monkeypatch):
+    cfg = dmpc.load_scenario("circle", duration=1.0, **{"solver.batch": True})
+    real = BatchProblem.robot_kkt
+
+    def strict(self, i, x, lam, z):
+        k = real(self, i, x, lam, z)
+        return k._replace(scaled_stationarity=1.0) if i == 2 else k  # robot 3 "fails"
+
+    monkeypatch.setattr(BatchProblem, "robot_kkt", strict)
+    res = dmpc.run(cfg)
+    assert res.batch_fallback[:, 2].all() and not res.batch_fallback[:, [0, 1, 3, 4]].any()
+    assert res.metrics["batch"]["solved_again_by_robot"]["3"] == res.steps
+    assert res.metrics["failures"] == 0  # its own solve converged
+    assert any("BATCH FALLBACK" in line for line in dmpc.metrics.run_health(res.metrics))
+
+
+def test_a_batch_that_raises_falls_back_per_robot(monkeypatch):
+    cfg = dmpc.load_scenario("circle", duration=0.5, **{"solver.batch": True})
+    sim = dmpc.Simulation(cfg)
+    assert sim.batch is not None
+
+    def broken(*a, **k):
+        raise RuntimeError("batch broke")
+
+    monkeypatch.setattr(sim.batch.sqp, "solve", broken)
+    res = sim.run()
+    assert res.batch_fallback.all()
+    assert res.metrics["failures"] == 0
+    assert sim.batch.batch_failures == sim.batch.batches == res.steps
+
+
+def test_block_quasi_newton_updates_each_block_as_its_own_bfgs():
+    rng = np.random.default_rng(np.random.SeedSequence(15))
+    sizes = (4, 3, 5)
+    hq = BlockQuasiNewton(sizes)
+    n = sum(sizes)
+    A = rng.standard_normal((n, n))
+    B0 = np.zeros((n, n))
+    own = []
+    for sl in hq.slices:
+        b = sl.stop - sl.start
+        M = A[sl, sl] @ A[sl, sl].T + b * np.eye(b)
+        B0[sl, sl] = M
+        q = sqpkit.BFGS()
+        q.initialize(b, M)
+        own.append(q)
+    B0[hq.slices[1], hq.slices[1]] = 0.0  # a zero block: the scaled identity start
+    own[1].initialize(3)
+    hq.initialize(n, B0)
+
+    class It:
+        def __init__(self, x, g):
+            self.x, self.g, self.J = x, g, np.zeros((0, n))
+
+    old = It(rng.standard_normal(n), rng.standard_normal(n))
+    new = It(rng.standard_normal(n), rng.standard_normal(n))
+    hq.update_from(old, new, np.zeros(0))
+    B = hq.matrix(None, None, np.zeros(0))
+    for sl, q in zip(hq.slices, own):
+        q.update((new.x - old.x)[sl], (new.g - old.g)[sl])
+        np.testing.assert_allclose(B[sl, sl], q.B, rtol=1e-12, atol=1e-12)
+    assert not B[hq.slices[0], hq.slices[1]].any()
+    np.testing.assert_array_equal(hq.warm_matrix(), B)
+
+
+def test_block_qp_solves_a_separable_qp_like_the_whole_qp():
+    from sqpkit.qp import QPData, make_backend
+
+    rng = np.random.default_rng(np.random.SeedSequence(150))
+    sizes, rows = (3, 4), (2, 0)
+    n, m = sum(sizes), sum(rows)
+    P = np.zeros((n, n))
+    C = np.zeros((m, n))
+    sl = [slice(0, 3), slice(3, 7)]
+    rs = [slice(0, 2), slice(2, 2)]
+    for s in sl:
+        b = s.stop - s.start
+        A = rng.standard_normal((b, b))
+        P[s, s] = A @ A.T + np.eye(b)
+    C[rs[0], sl[0]] = rng.standard_normal((2, 3))
+    qp = QPData(P, rng.standard_normal(n), C, np.full(m, -0.1), np.full(m, 0.1),
+                np.full(n, -1.0), np.full(n, 1.0))
+    blocks = BlockQP("daqp")
+    blocks.set_blocks(sl, rs)
+    a = blocks.solve(qp)
+    b = make_backend("daqp").solve(qp)
+    assert a.found and b.found
+    np.testing.assert_allclose(a.x, b.x, atol=1e-9)
+    np.testing.assert_allclose(a.lam, b.lam, atol=1e-8)
+    np.testing.assert_allclose(a.z, b.z, atol=1e-8)
+    elastic = QPData(np.eye(n + 1), np.zeros(n + 1), np.zeros((0, n + 1)), np.zeros(0),
+                     np.zeros(0), np.full(n + 1, -1.0), np.full(n + 1, 1.0))
+    assert blocks.solve(elastic).found and blocks.whole == 1  # another shape: solved whole
+
+
+def test_batch_default_off_and_options_checked():
+    cfg = dmpc.load_scenario("circle")
+    assert cfg.solver.batch is False and dmpc.Simulation(cfg).batch is None
+    with pytest.raises(ConfigError, match=r"solver\.batch = true needs controller\.exchange = "
+                       r"'synchronous'.*Set solver\.batch = false, or controller\.exchange"):
+        cfg.replace(**{"solver.batch": True, "controller.exchange": "gauss-seidel"})
+    with pytest.raises(ConfigError, match=r"solver\.batch must be true or false"):
+        cfg.replace(**{"solver.batch": "yes"})
+    with pytest.raises(ConfigError, match=r"solver\.hessian = 'exact'.*solver\.batch = false"):
+        cfg.replace(**{"solver.batch": True, "solver.hessian": "exact"})
+    with pytest.raises(ConfigError, match=r"solver\.gradient = 'analytic'"):
+        cfg.replace(**{"solver.batch": True, "solver.gradient": "fd"})
+    with pytest.raises(ConfigError, match=r"solver\.max_time"):
+        cfg.replace(**{"solver.batch": True, "solver.max_time": 0.01})
+    ok = cfg.replace(**{"solver.batch": True, "solver.hessian": "sr1"})
+    assert ok.solver.batch
