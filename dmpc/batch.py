@@ -252,6 +252,146 @@ class BlockQP(_backend_base()):  # type: ignore[misc]
 
 
 # ---------------------------------------------------------------------------- the problem
+class _Stacked:
+    """The local costs, collision penalties and collision rows of several robots evaluated
+    together, vectorised over the robots: the formulas of :mod:`dmpc.cost` (closed-form
+    rollout, adjoint gradient, analytic row Jacobian) on arrays with a leading robot axis, the
+    robots' consensus terms padded with zero weights to the largest count. Cached per ``x``."""
+
+    def __init__(self, lps: Sequence[LocalProblem]):
+        from .model import _mask
+
+        self.R, self.Np, self.Ts = len(lps), lps[0].horizon, lps[0].Ts
+        self.n = 3 * self.Np
+        K = self.Np + 1
+        T = max(lp.cost.targets.shape[0] for lp in lps)
+        self.X0 = np.stack([lp.x_init for lp in lps])
+        self.z0 = self.X0[:, 0] + 1j * self.X0[:, 1]
+        self.tgt = np.zeros((self.R, T, K, 3))
+        self.Wd = np.zeros((self.R, T, K, 3))
+        for r, lp in enumerate(lps):
+            t = lp.cost.targets.shape[0]
+            self.tgt[r, :t] = lp.cost.targets
+            self.Wd[r, :t] = lp.cost._Wd
+        self.Rd2 = 2.0 * np.stack([np.asarray(lp.cost._Rdiag) for lp in lps])[:, None, :]
+        pen = [(r, lp.cost) for r, lp in enumerate(lps) if lp.cost.others is not None]
+        self.pr = np.concatenate([np.full(c.other_steps.size, r) for r, c in pen]) if pen \
+            else np.zeros(0, dtype=int)
+        self.pk = np.concatenate([c.other_steps for _, c in pen]) if pen else self.pr
+        self.poc = np.concatenate([c._oc for _, c in pen]) if pen else np.zeros(0, complex)
+        self.pds = np.concatenate([np.full(c.other_steps.size, c.d_safe) for _, c in pen]) \
+            if pen else np.zeros(0)
+        self.pw = np.concatenate([np.full(c.other_steps.size, c.penalty_weight)
+                                  for _, c in pen]) if pen else np.zeros(0)
+        col = [(r, lp.collision) for r, lp in enumerate(lps) if lp.collision is not None]
+        self.cr = np.concatenate([np.full(c.m, r) for r, c in col]) if col \
+            else np.zeros(0, dtype=int)
+        self.ck = np.concatenate([c.steps for _, c in col]) if col else self.cr
+        self.coc = np.concatenate([c._oc for _, c in col]) if col else np.zeros(0, complex)
+        self.cds2 = np.concatenate([np.full(c.m, c._ds2) for _, c in col]) if col \
+            else np.zeros(0)
+        self.cM = _mask(self.Np)[self.ck]
+        self.m = self.cr.size
+        self._key: Optional[bytes] = None
+        self._g: Optional[np.ndarray] = None
+
+    @classmethod
+    def of(cls, lps: Sequence[LocalProblem]) -> Optional["_Stacked"]:
+        """The stacked evaluation of ``lps``, or None when they do not share horizon and
+        sampling time or a weight is not diagonal (then each robot's own functions serve)."""
+        lp0 = lps[0]
+        if any(lp.horizon != lp0.horizon or lp.Ts != lp0.Ts or not lp.cost._diag
+               or lp.cost._Rdiag is None for lp in lps):
+            return None
+        return cls(lps)
+
+    def _at(self, x: np.ndarray) -> None:
+        key = x.tobytes()
+        if key == self._key:
+            return
+        R, Np, Ts = self.R, self.Np, self.Ts
+        U = np.array(x, dtype=float).reshape(R, Np, 3)
+        th = np.empty((R, Np + 1))
+        th[:, 0] = 0.0
+        np.cumsum(U[:, :, 2], axis=1, out=th[:, 1:])
+        th *= Ts
+        th += self.X0[:, 2:3]
+        E = np.exp(1j * th[:, :-1])
+        E *= Ts
+        z = np.empty((R, Np + 1), dtype=complex)
+        z[:, 0] = 0.0
+        np.cumsum(E * (U[:, :, 0] + 1j * U[:, :, 1]), axis=1, out=z[:, 1:])
+        z += self.z0[:, None]
+        X = np.stack((z.real, z.imag, th), axis=-1)  # (R, K, 3)
+        e = X[:, None] - self.tgt  # (R, T, K, 3)
+        h = e[..., 2]
+        h += np.pi
+        np.mod(h, 2.0 * np.pi, out=h)
+        h -= np.pi
+        We = self.Wd * e
+        f = float(np.vdot(e, We)) + 0.5 * float(np.vdot(U * self.Rd2, U))
+        gX = We.sum(axis=1)
+        gX *= 2.0
+        if self.pr.size:  # the collision penalty
+            d = z[self.pr, self.pk] - self.poc
+            dist = np.abs(d)
+            viol = np.maximum(self.pds - dist, 0.0)
+            f += float((self.pw * viol) @ viol)
+            act = viol > 0
+            if np.any(act):
+                g = (-2.0 * self.pw[act]) * viol[act] * (d[act] / dist[act])
+                np.add.at(gX[:, :, 0], (self.pr[act], self.pk[act]), g.real)
+                np.add.at(gX[:, :, 1], (self.pr[act], self.pk[act]), g.imag)
+        self._U, self._E, self._z, self._f, self._gX = U, E, z, f, gX
+        self._g = None
+        self._key = key
+
+    def fun(self, x: np.ndarray) -> float:
+        self._at(x)
+        return self._f
+
+    def jac(self, x: np.ndarray) -> np.ndarray:
+        self._at(x)
+        if self._g is None:
+            gX, z, E, Ts = self._gX, self._z, self._E, self.Ts
+            gp = gX[:, 1:, 0] + 1j * gX[:, 1:, 1]  # (R, Np)
+            A = np.empty((self.R, self.Np, 3), dtype=complex)
+            A[:, :, 0] = gp
+            A[:, :, 1] = np.conj(gp) * z[:, 1:]
+            A[:, :, 2] = gX[:, 1:, 2]
+            C = np.cumsum(A[:, ::-1], axis=1)[:, ::-1]
+            cG = np.conj(C[:, :, 0])
+            P = cG * E
+            out = np.empty((self.R, self.Np, 3))
+            out[:, :, 0] = P.real
+            out[:, :, 1] = -P.imag
+            out[:, :, 2] = Ts * (C[:, :, 2].real - (C[:, :, 1] - cG * z[:, 1:]).imag)
+            out += self.Rd2 * self._U
+            self._g = out.reshape(-1)
+        return self._g.copy()
+
+    def cons(self, x: np.ndarray) -> np.ndarray:
+        self._at(x)
+        d = self._z[self.cr, self.ck] - self.coc
+        return d.real ** 2 + d.imag ** 2 - self.cds2
+
+    def cons_jac(self, x: np.ndarray) -> np.ndarray:
+        self._at(x)
+        z, m = self._z, self.m
+        zk = z[self.cr, self.ck]
+        cd = np.conj(zk - self.coc)[:, None] * self.cM  # (m, Np)
+        P = cd * self._E[self.cr]
+        Q = cd * (zk[:, None] - z[self.cr, 1:])
+        Jr = np.empty((m, self.Np, 3))
+        Jr[:, :, 0] = P.real
+        Jr[:, :, 1] = -P.imag
+        Jr[:, :, 2] = -self.Ts * Q.imag
+        Jr *= 2.0
+        J = np.zeros((m, self.R, self.n))
+        J[np.arange(m), self.cr] = Jr.reshape(m, self.n)
+        return J.reshape(m, self.R * self.n)
+
+
 class BatchProblem:
     """The stacked NLP of several robots' local problems (see the module docstring).
 
@@ -259,6 +399,10 @@ class BatchProblem:
     ----------
     lps : sequence of LocalProblem
         The robots' problems of one step (condensed, analytic gradient).
+    stacked : bool
+        Evaluate the robots' functions together, vectorised over the robots
+        (:class:`_Stacked`; the same functions, summed in another order), where their structure
+        allows it (default); False: robot by robot with each problem's own functions.
 
     Attributes
     ----------
@@ -271,7 +415,7 @@ class BatchProblem:
     x0, lb, ub : ndarray, shape (n,)
     """
 
-    def __init__(self, lps: Sequence[LocalProblem]):
+    def __init__(self, lps: Sequence[LocalProblem], stacked: bool = True):
         import sqpkit
         from scipy.optimize import Bounds
 
@@ -285,6 +429,9 @@ class BatchProblem:
         self.m = int(rends[-1])
         self.row_slices = [slice(int(e - r), int(e)) for r, e in zip(rows, rends)]
         self._with_rows = [(i, lp) for i, lp in enumerate(self.lps) if lp.collision is not None]
+        #: the robots' functions evaluated together (NumPy over the robots), when they share
+        #: horizon, sampling time and diagonal weights; else robot by robot
+        self.stacked = _Stacked.of(self.lps) if stacked else None
         self.x0 = np.concatenate([lp.x0 for lp in self.lps])
         self.lb = np.concatenate([lp.lb for lp in self.lps])
         self.ub = np.concatenate([lp.ub for lp in self.lps])
@@ -296,24 +443,49 @@ class BatchProblem:
 
     def fun(self, x: np.ndarray) -> float:
         """Sum of the local costs."""
+        if self.stacked is not None:
+            return self.stacked.fun(x)
         return float(sum(lp.cost.fun(x[sl]) for lp, sl in zip(self.lps, self.slices)))
 
     def jac(self, x: np.ndarray) -> np.ndarray:
         """Stacked local gradients, shape (n,)."""
+        if self.stacked is not None:
+            return self.stacked.jac(x)
         return np.concatenate([lp.cost.jac(x[sl]) for lp, sl in zip(self.lps, self.slices)])
 
     def cons(self, x: np.ndarray) -> np.ndarray:
         """Stacked collision rows, shape (m,) (``>= 0`` feasible)."""
+        if self.stacked is not None:
+            return self.stacked.cons(x)
         return np.concatenate([lp.collision.fun(x[self.slices[i]])  # type: ignore[union-attr]
                                for i, lp in self._with_rows])
 
     def cons_jac(self, x: np.ndarray) -> np.ndarray:
         """Block-diagonal Jacobian of the stacked rows, shape (m, n)."""
+        if self.stacked is not None:
+            return self.stacked.cons_jac(x)
         J = np.zeros((self.m, self.n))
         for i, lp in self._with_rows:
             sl = self.slices[i]
             J[self.row_slices[i], sl] = lp.collision.jac(x[sl])  # type: ignore[union-attr]
         return J
+
+    def robot_kkts(self, x: np.ndarray, lam: np.ndarray, z: np.ndarray) -> list:
+        """Every robot's own KKT residuals (``sqpkit.KKTMeasure``) at the stacked point ``x``
+        with the stacked multipliers ``lam`` (rows) and ``z`` (bounds): the functions are
+        evaluated once for all robots and each robot's part tested on its own."""
+        import sqpkit
+
+        g = self.jac(x)
+        c = self.cons(x) if self.m else np.zeros(0)
+        J = self.cons_jac(x) if self.m else np.zeros((0, self.n))
+        out = []
+        for lp, sl, rs in zip(self.lps, self.slices, self.row_slices):
+            ci = c[rs]
+            out.append(sqpkit.kkt_residuals(g[sl], J[rs, sl], ci, np.zeros(ci.size),
+                                            np.full(ci.size, np.inf), x[sl], lp.lb, lp.ub,
+                                            lam[rs], z[sl]))
+        return out
 
     def robot_kkt(self, i: int, x: np.ndarray, lam: np.ndarray, z: np.ndarray) -> Any:
         """Robot ``i``'s own KKT residuals (``sqpkit.KKTMeasure``) at its part ``x`` of a
@@ -452,11 +624,11 @@ class BatchSolver:
         d = res.state.d
         budget = self.real_time and res.status in (sqpkit.Status.MAX_ITER,)
         parts: list[Optional[RobotPart]] = []
-        for i in range(len(bp.lps)):
+        kkts = bp.robot_kkts(res.x, lam_all, res.bound_multipliers)
+        for i, kkt in enumerate(kkts):
             sl, rs = bp.slices[i], bp.row_slices[i]
             x = res.x[sl].copy()
             lam, z = lam_all[rs].copy(), res.bound_multipliers[sl].copy()
-            kkt = bp.robot_kkt(i, x, lam, z)
             # the robot's own test decides (a KKT point of its problem whatever the batch's
             # status: the batch's best point with the multipliers returned with it)
             ok = bool(kkt.holds(self.tol, self.constraint_tol))

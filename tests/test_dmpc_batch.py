@@ -182,3 +182,46 @@ def test_batch_default_off_and_options_checked():
         cfg.replace(**{"solver.batch": True, "solver.max_time": 0.01})
     ok = cfg.replace(**{"solver.batch": True, "solver.hessian": "sr1"})
     assert ok.solver.batch
+
+
+def _crowded_problems(collision):
+    """Three robots' problems with other robots' predictions close to their paths (rows and
+    penalty terms active), different numbers of consensus terms."""
+    cfg = dmpc.load_scenario("circle")
+    rng = np.random.default_rng(np.random.SeedSequence(7))
+    Np, Ts = cfg.horizon, cfg.Ts
+    w = cfg.weights.matrices()
+    lps = []
+    for r in range(3):
+        x_init = np.array([r * 0.2, -r * 0.1, 0.3 * r])
+        U0 = np.tile([0.5, 0.1, 0.05], (Np, 1)) + 0.05 * rng.standard_normal((Np, 3))
+        X = dmpc.model.rollout(x_init, U0, Ts)
+        ref = X + 0.1
+        others = X[None] + np.array([0.25, -0.2, 0.0]) + 0.05 * rng.standard_normal((2, Np + 1, 3))
+        nb = tuple(range(r))
+        lps.append(dmpc.build_local_problem(
+            r, x_init, U0, ref, Ts=Ts, weights=w, lower=cfg.bounds.lower,
+            upper=cfg.bounds.upper, neighbours=nb,
+            neighbour_predictions=np.stack([X + 0.2] * len(nb)) if nb else None,
+            consensus_offsets=np.zeros((len(nb), Np + 1, 3)) if nb else None,
+            others=others, d_safe=0.55, collision=collision))
+    return lps
+
+
+@pytest.mark.parametrize("collision", ["constraint", "penalty"])
+def test_stacked_evaluation_equals_the_robots_own_functions(collision):
+    lps = _crowded_problems(collision)
+    fast, slow = BatchProblem(lps), BatchProblem(lps, stacked=False)
+    assert fast.stacked is not None and slow.stacked is None
+    rng = np.random.default_rng(np.random.SeedSequence(8))
+    for _ in range(3):
+        x = np.clip(fast.x0 + 0.1 * rng.standard_normal(fast.n), fast.lb, fast.ub)
+        assert fast.fun(x) == pytest.approx(slow.fun(x), rel=1e-12)
+        np.testing.assert_allclose(fast.jac(x), slow.jac(x), rtol=1e-10, atol=1e-10)
+        if collision == "constraint":
+            assert fast.m > 0 and np.any(fast.cons(x) < 0)  # active rows
+            np.testing.assert_allclose(fast.cons(x), slow.cons(x), rtol=1e-12, atol=1e-12)
+            np.testing.assert_allclose(fast.cons_jac(x), slow.cons_jac(x), rtol=1e-10,
+                                       atol=1e-10)
+        else:
+            assert fast.stacked.pr.size > 0
