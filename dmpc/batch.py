@@ -635,8 +635,8 @@ class BatchSolver:
             if not ok and not budget:
                 parts.append(None)
                 continue
-            state = sqpkit.WarmStart(B=None if B is None else B[sl, sl].copy(), lam=lam, z=z,
-                                     d=None if d is None else d[sl].copy())
+            state = sqpkit.WarmStart.of_solve(None if B is None else B[sl, sl].copy(), lam, z,
+                                              None if d is None else d[sl].copy())
             status = sqpkit.Status.SUCCESS if ok else res.status
             parts.append(RobotPart(x=x, success=ok, status=status,
                                    message=status.message, nit=int(res.nit),

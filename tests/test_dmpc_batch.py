@@ -73,13 +73,14 @@ def test_every_robot_part_passes_its_own_kkt_test():
 
 def test_a_part_failing_its_kkt_test_is_solved_again_and_counted(monkeypatch):
     cfg = dmpc.load_scenario("circle", duration=1.0, **{"solver.batch": True})
-    real = BatchProblem.robot_kkt
+    real = BatchProblem.robot_kkts
 
-    def strict(self, i, x, lam, z):
-        k = real(self, i, x, lam, z)
-        return k._replace(scaled_stationarity=1.0) if i == 2 else k  # robot 3 "fails"
+    def strict(self, x, lam, z):
+        k = real(self, x, lam, z)
+        k[2] = k[2]._replace(scaled_stationarity=1.0)  # robot 3 "fails" its own test
+        return k
 
-    monkeypatch.setattr(BatchProblem, "robot_kkt", strict)
+    monkeypatch.setattr(BatchProblem, "robot_kkts", strict)
     res = dmpc.run(cfg)
     assert res.batch_fallback[:, 2].all() and not res.batch_fallback[:, [0, 1, 3, 4]].any()
     assert res.metrics["batch"]["solved_again_by_robot"]["3"] == res.steps
