@@ -333,9 +333,15 @@ def test_targets_quick_study_holds_every_family_on_both_formulations(tmp_path):
     text = out.read_text()
     assert "`--collision constraint`" in text and "`--collision penalty`" in text
     runs = json.loads(out.with_suffix(".json").read_text())
-    assert len(runs) == 2 * 5
+    assert len(runs) == 2 * 6
     by = {k: v[0] for k, v in runs.items()}
     ref = by["constraint: sqpkit default: DAQP, BFGS, warm"]
+    # the batched sqpkit (solver.batch) runs on both formulations, every robot's part accounted
+    from bench.study_targets import BATCHED
+
+    for form in ("constraint", "penalty"):
+        assert by[f"{form}: {BATCHED[0]}"]["batch_solved_again"] is not None
+    assert ref["batch_solved_again"] is None
     tuned = by["constraint: sqpmethod, Gauss-Newton, daqp, tuned"]
     old = by["constraint: sqpmethod, previous bench set-up (qrqp, tol 1e-8, all row slots)"]
     # the tuned CasADi structure holds fewer rows than one slot per other robot and step ...
