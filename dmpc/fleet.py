@@ -137,6 +137,10 @@ def run_fleet(cfg: ScenarioConfig, out: Path | None, comms: CommsOptions,
     if cfg.controller.exchange != "synchronous":
         raise ConfigError("--transport zenoh runs the synchronous exchange only; drop "
                           "--exchange gauss-seidel.")
+    if cfg.solver.batch:
+        raise ConfigError("--transport zenoh runs every robot's solve in its own process: "
+                          "solver.batch (one solve for all robots of a step) needs the "
+                          "in-process run; drop --batch (or set solver.batch = false).")
     endpoint = listen or f"tcp/127.0.0.1:{free_port()}"
     connect = endpoint.replace("0.0.0.0", "127.0.0.1")
     if run_id is None:  # robots started by hand use `dmpc robot`'s default run id

@@ -89,6 +89,11 @@ def run_robot(cfg: ScenarioConfig, robot: int, connect: str, run: str = "dmpc",
 
         raise ConfigError("the Zenoh transport runs the synchronous exchange only; set "
                           "controller.exchange = 'synchronous'.")
+    if cfg.solver.batch:
+        from .errors import ConfigError
+
+        raise ConfigError("a robot process solves its own local problem: solver.batch needs "
+                          "the in-process run; set solver.batch = false.")
     M, Np, Ts, T = cfg.n_robots, cfg.horizon, cfg.Ts, cfg.steps
     if not 0 <= robot < M:
         from .errors import ConfigError

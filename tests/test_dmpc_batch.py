@@ -226,3 +226,29 @@ def test_stacked_evaluation_equals_the_robots_own_functions(collision):
                                        atol=1e-10)
         else:
             assert fast.stacked.pr.size > 0
+
+
+def test_cli_batch_flag_and_its_errors(capsys):
+    from dmpc import cli
+
+    args = cli.build_parser().parse_args(["run", "--scenario", "circle", "--batch"])
+    (cfg,) = cli.configs_from_args(args)
+    assert cfg.solver.batch is True
+    code = cli.main(["run", "--scenario", "circle", "--batch", "--exchange", "gauss-seidel",
+                     "--no-plots", "--no-progress", "--duration", "0.2"])
+    assert code == 2
+    err = capsys.readouterr().err
+    assert "solver.batch = true needs controller.exchange = 'synchronous'" in err
+
+
+def test_zenoh_transport_refuses_batch():
+    from dmpc.fleet import run_fleet
+    from dmpc.impairments import Impairments
+    from dmpc.transport.base import CommsOptions
+    from dmpc.transport.zenoh_transport import zenoh_available
+
+    if not zenoh_available():
+        pytest.skip("eclipse-zenoh not installed")
+    cfg = dmpc.load_scenario("circle", duration=0.2, **{"solver.batch": True})
+    with pytest.raises(ConfigError, match=r"--transport zenoh .*solver\.batch"):
+        run_fleet(cfg, None, CommsOptions(), Impairments())
