@@ -252,3 +252,17 @@ def test_zenoh_transport_refuses_batch():
     cfg = dmpc.load_scenario("circle", duration=0.2, **{"solver.batch": True})
     with pytest.raises(ConfigError, match=r"--transport zenoh .*solver\.batch"):
         run_fleet(cfg, None, CommsOptions(), Impairments())
+
+
+@pytest.mark.parametrize("noise", [False, True])
+def test_batched_crossing_keeps_d_safe_and_converges(noise):
+    """Robots 2 and 3 start on each other's slot (active collision rows in the batch)."""
+    cfg = dmpc.load_scenario("circle", duration=6.0, **{"noise.enabled": noise})
+    cfg = cfg.replace(**{"formation.offsets": [[0, 0], [-1, 1], [-1, -1]],
+                         "formation.initial_offsets": [[0, 0, 0], [0.1, -2, 0], [-0.1, 2, 0]],
+                         "graph.edges": [[2, 1], [3, 1]], "solver.batch": True})
+    r = dmpc.run(cfg)
+    assert r.collision_rows.max() > 0
+    assert r.metrics["min_distance"] >= cfg.d_safe
+    assert r.metrics["failures"] == 0
+    assert r.formation_error[-1].max() < (0.1 if noise else 1e-3)
