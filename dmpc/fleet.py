@@ -112,6 +112,17 @@ def _terminate(procs: list, grace: float = 3.0) -> None:
             p.wait()
 
 
+def _check_fleet_config(cfg: ScenarioConfig) -> None:
+    """What the Zenoh transport cannot run (ConfigError naming the option and the fix)."""
+    if cfg.controller.exchange != "synchronous":
+        raise ConfigError("--transport zenoh runs the synchronous exchange only; drop "
+                          "--exchange gauss-seidel.")
+    if cfg.solver.batch:
+        raise ConfigError("--transport zenoh runs every robot's solve in its own process: "
+                          "solver.batch (one solve for all robots of a step) needs the "
+                          "in-process run; drop --batch (or set solver.batch = false).")
+
+
 def run_fleet(cfg: ScenarioConfig, out: Path | None, comms: CommsOptions,
               impairments: Impairments, listen: str | None = None, spawn: bool = True,
               plots: bool = True, gif: bool = False, progress: Any = False,
@@ -134,13 +145,7 @@ def run_fleet(cfg: ScenarioConfig, out: Path | None, comms: CommsOptions,
     if not zenoh_available():
         raise ConfigError("--transport zenoh needs the 'eclipse-zenoh' package: "
                           "pip install \"sqpkit[zenoh]\".")
-    if cfg.controller.exchange != "synchronous":
-        raise ConfigError("--transport zenoh runs the synchronous exchange only; drop "
-                          "--exchange gauss-seidel.")
-    if cfg.solver.batch:
-        raise ConfigError("--transport zenoh runs every robot's solve in its own process: "
-                          "solver.batch (one solve for all robots of a step) needs the "
-                          "in-process run; drop --batch (or set solver.batch = false).")
+    _check_fleet_config(cfg)
     endpoint = listen or f"tcp/127.0.0.1:{free_port()}"
     connect = endpoint.replace("0.0.0.0", "127.0.0.1")
     if run_id is None:  # robots started by hand use `dmpc robot`'s default run id

@@ -220,11 +220,15 @@ def compute_metrics(result: Any) -> dict:
             "qp_fallback_backends": {k: v for k, v in served.items() if k != configured},
         },
     }
-    refit = getattr(result, "batch_fallback", None)
-    if refit is not None:  # solver.batch: robot-steps solved again on their own
-        metrics["batch"] = {"robot_steps": int(refit.size),
-                            "solved_again": int(np.sum(refit)),
-                            "solved_again_share": float(np.mean(refit)) if refit.size else 0.0,
-                            "solved_again_by_robot": {str(i + 1): int(np.sum(refit[:, i]))
-                                                      for i in range(refit.shape[1])}}
+    if getattr(result, "batch_fallback", None) is not None:
+        metrics["batch"] = _batch_metrics(result.batch_fallback)
     return strict_json(metrics)
+
+
+def _batch_metrics(refit: np.ndarray) -> dict:
+    """``metrics['batch']`` of a run with ``solver.batch``: the robot-steps (T, M) whose part of
+    the batched solve failed its own KKT test and that were solved again on their own."""
+    return {"robot_steps": int(refit.size), "solved_again": int(np.sum(refit)),
+            "solved_again_share": float(np.mean(refit)) if refit.size else 0.0,
+            "solved_again_by_robot": {str(i + 1): int(np.sum(refit[:, i]))
+                                      for i in range(refit.shape[1])}}

@@ -44,6 +44,19 @@ __all__ = ["RESUME_SPAWN_KEY", "run_robot"]
 RESUME_SPAWN_KEY = 0x2E
 
 
+def _check_config(cfg: ScenarioConfig) -> None:
+    """What a robot process cannot run: the Gauss-Seidel exchange, a batched solve
+    (ConfigError naming the option and the fix)."""
+    from .errors import ConfigError
+
+    if cfg.controller.exchange != "synchronous":
+        raise ConfigError("the Zenoh transport runs the synchronous exchange only; set "
+                          "controller.exchange = 'synchronous'.")
+    if cfg.solver.batch:
+        raise ConfigError("a robot process solves its own local problem: solver.batch needs "
+                          "the in-process run; set solver.batch = false.")
+
+
 class _Start:
     def __init__(self) -> None:
         self.event = threading.Event()
@@ -84,16 +97,7 @@ def run_robot(cfg: ScenarioConfig, robot: int, connect: str, run: str = "dmpc",
 
     comms = comms or CommsOptions()
     impairments = impairments or Impairments()
-    if cfg.controller.exchange != "synchronous":
-        from .errors import ConfigError
-
-        raise ConfigError("the Zenoh transport runs the synchronous exchange only; set "
-                          "controller.exchange = 'synchronous'.")
-    if cfg.solver.batch:
-        from .errors import ConfigError
-
-        raise ConfigError("a robot process solves its own local problem: solver.batch needs "
-                          "the in-process run; set solver.batch = false.")
+    _check_config(cfg)
     M, Np, Ts, T = cfg.n_robots, cfg.horizon, cfg.Ts, cfg.steps
     if not 0 <= robot < M:
         from .errors import ConfigError

@@ -385,16 +385,7 @@ class Simulation:
         ages = np.full((T, M, M), np.nan) if impaired else None
         stale_uses = 0
 
-        bar = None
-        if progress:
-            try:
-                from tqdm import tqdm
-
-                desc = progress if isinstance(progress, str) else cfg.name
-                bar = tqdm(total=T, desc=desc, unit="step", leave=True)
-            except ImportError:  # pragma: no cover - tqdm is a dmpc extra
-                bar = None
-
+        bar = _progress_bar(progress, T, cfg.name)
         wall0 = time.perf_counter()
         for k in range(T):
             t = times[k]
@@ -520,6 +511,19 @@ class Simulation:
             collision_rows=nrows, status=status.astype(str), fallback=fallback, wall_time=wall,
             seed_entropy=entropy, leader=self.leader, **extra,
         )
+
+
+def _progress_bar(progress: Any, T: int, name: str) -> Any:
+    """A tqdm bar of ``T`` steps when ``progress`` asks for one (a string: its description),
+    else None (also without tqdm, a dmpc extra)."""
+    if not progress:
+        return None
+    try:
+        from tqdm import tqdm
+    except ImportError:  # pragma: no cover - tqdm is a dmpc extra
+        return None
+    return tqdm(total=T, desc=progress if isinstance(progress, str) else name, unit="step",
+                leave=True)
 
 
 class _StepLog:
