@@ -1,0 +1,645 @@
+"""Batched local solves: the robots' local problems of one step solved together as one NLP.
+
+With the synchronous exchange every robot's local problem at step k uses only what the others
+sent at step k (their predictions under the shifted plans), never what another robot computes
+at step k: the problems of one step are independent. :class:`BatchSolver` solves them together
+as **one** ``sqpkit.Problem`` (``solver.batch = true``):
+
+* variables: the stacked local variables ``x = [x_1; ...; x_R]`` (``R`` robots, ``3 Np`` each);
+* objective: the sum of the local costs; gradient: the stacked local gradients;
+* constraints: the local collision rows stacked (block-diagonal Jacobian), bounds stacked;
+* Hessian approximation: block diagonal, one quasi-Newton matrix per robot
+  (:class:`BlockQuasiNewton`), each updated with its robot's part of the step and of the
+  change in the Lagrangian gradient, which (the Jacobian being block diagonal) is the robot's
+  own: the quasi-Newton model of each robot is the one its own solve would build.
+
+So sqpkit's per-iteration and per-solve Python overhead is paid once per step instead of once
+per robot. What is shared is the SQP's globalisation: one line-search step length, one merit
+penalty, one iteration count for the batch; the iterates therefore differ from the per-robot
+solves', the solutions agree to the KKT tolerance.
+
+Honesty rules:
+
+* **Per-robot KKT test.** A batch that ends ``SUCCESS`` passed the KKT test of the stacked
+  problem, whose scale is the largest robot gradient. Each robot's part is therefore tested
+  again on its own (:func:`sqpkit.kkt_residuals` at its own point, with its own multipliers,
+  against the same ``tol`` and ``constraint_tol``), exactly the test its own solve would pass.
+* **Fallback.** A robot whose part fails that test (or all of them, when the batch fails or
+  raises) is solved again on its own by its robot's local solver, from the same initial guess
+  and warm start it would have had; counted per robot (``SimulationResult.batch_fallback``,
+  ``metrics['batch']``) and never silent. In real-time mode a batch that stops on its
+  iteration budget hands each robot its part, as a per-robot solve would (the controller
+  applies it if it is feasible).
+* **Timing.** The batch solve's time is shared out equally among its robots (the per
+  robot-step time of the log); a robot solved again on its own adds its own solve's time.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any, Optional, Sequence
+
+import numpy as np
+
+from .errors import ConfigError
+from .problem import LocalProblem
+
+__all__ = ["BlockQuasiNewton", "BlockQP", "BatchProblem", "BatchSolver", "RobotPart",
+           "BATCH_HESSIANS", "check_batch_options"]
+
+#: dmpc Hessian choices a batch runs (quasi-Newton, one block per robot).
+BATCH_HESSIANS = ("bfgs", "sr1")
+
+
+def check_batch_options(solver: Any, exchange: str) -> None:
+    """Raise :class:`~dmpc.errors.ConfigError` if ``solver.batch`` cannot run with these
+    settings (``solver``: a :class:`~dmpc.config.SolverConfig`; ``exchange``:
+    ``controller.exchange``). Each message names the option and the fix."""
+    if not solver.batch:
+        return
+    if exchange != "synchronous":
+        raise ConfigError(
+            f"solver.batch = true needs controller.exchange = 'synchronous' (got {exchange!r}): "
+            "with the Gauss-Seidel exchange a robot's problem depends on the fresh prediction of "
+            "the robots solved before it in the same step, so the problems of one step are not "
+            "independent. Set solver.batch = false, or controller.exchange = 'synchronous'.")
+    if solver.formulation != "condensed":
+        raise ConfigError(
+            "solver.batch = true solves the condensed local problems; set solver.formulation = "
+            f"'condensed' (got {solver.formulation!r}) or solver.batch = false.")
+    if solver.hessian not in BATCH_HESSIANS:
+        raise ConfigError(
+            f"solver.batch = true runs a quasi-Newton Hessian per robot ({list(BATCH_HESSIANS)});"
+            f" got solver.hessian = {solver.hessian!r}. Set solver.hessian = 'bfgs' or "
+            "solver.batch = false.")
+    if solver.gradient != "analytic":
+        raise ConfigError(
+            "solver.batch = true needs solver.gradient = 'analytic' (forward differences of the "
+            f"stacked problem would cost every robot's function per variable of all robots); got "
+            f"{solver.gradient!r}. Set solver.gradient = 'analytic' or solver.batch = false.")
+    if solver.max_time is not None:
+        raise ConfigError(
+            "solver.batch = true does not take solver.max_time (a time budget is per local "
+            "solve, and a batch is several); give solver.max_iter for real-time mode, or set "
+            "solver.batch = false.")
+
+
+# ---------------------------------------------------------------------------- the Hessian
+def _strategy_base() -> type:
+    import sqpkit
+
+    return sqpkit.HessianStrategy
+
+
+class BlockQuasiNewton(_strategy_base()):  # type: ignore[misc]
+    """Block-diagonal quasi-Newton Hessian (dense), one ``sqpkit.BFGS`` (or ``sqpkit.SR1``)
+    matrix per block of consecutive variables (a robot's), for sqpkit's dense path.
+
+    Each block keeps the rules of its own strategy (first-step scaling, Powell damping or SR1
+    skipping, the divergence restart); the restarts the line search asks for (a failed search,
+    repeated short steps) are applied to every block, as the search is shared. A warm-start
+    matrix ``B0`` gives each block its diagonal block; a block of ``B0`` that is all zeros
+    starts from sqpkit's scaled identity instead (what a robot without a previous result and
+    ``solver.quasi_newton_init = 'identity'`` starts from).
+
+    (``sqpkit.BlockBFGS`` is the same idea for sqpkit's sparse path: it hands the QP a sparse
+    matrix, which the dense backends, DAQP among them, do not take.)
+
+    Parameters
+    ----------
+    sizes : sequence of int
+        Block sizes, in variable order (their sum is the problem's ``n``).
+    kind : {'bfgs', 'sr1'}
+        The quasi-Newton update of every block.
+    """
+
+    exact = False
+
+    def __init__(self, sizes: Sequence[int], kind: str = "bfgs"):
+        if kind not in BATCH_HESSIANS:
+            raise ValueError(f"kind={kind!r}; choose one of {list(BATCH_HESSIANS)}.")
+        self.sizes = tuple(int(b) for b in sizes)
+        if not self.sizes or min(self.sizes) < 1:
+            raise ValueError(f"sizes must be positive block sizes; got {sizes!r}.")
+        self.kind = kind
+        ends = np.cumsum(self.sizes)
+        self.slices = [slice(int(e - b), int(e)) for b, e in zip(self.sizes, ends)]
+        self.n = int(ends[-1])
+        self.blocks: list[Any] = []
+
+    def _new_block(self) -> Any:
+        import sqpkit
+
+        return sqpkit.BFGS() if self.kind == "bfgs" else sqpkit.SR1()
+
+    def initialize(self, n: int, B0: Optional[np.ndarray] = None) -> None:
+        if n != self.n:
+            raise ValueError(f"BlockQuasiNewton has blocks for n = {self.n}; the problem has "
+                             f"n = {n}.")
+        self.blocks = []
+        for sl in self.slices:
+            blk = self._new_block()
+            b0 = None if B0 is None else np.asarray(B0[sl, sl], dtype=float)
+            blk.initialize(sl.stop - sl.start, None if b0 is None or not b0.any() else b0)
+            self.blocks.append(blk)
+
+    def matrix(self, ev: Any, it: Any, lam: np.ndarray) -> Optional[np.ndarray]:
+        B = np.zeros((self.n, self.n))
+        for sl, blk in zip(self.slices, self.blocks):
+            Bk = blk.matrix(ev, it, lam)  # (restarts a diverged block itself)
+            if Bk is None:
+                return None
+            B[sl, sl] = Bk
+        return B
+
+    def update_from(self, old: Any, new: Any, lam: np.ndarray) -> None:
+        # the change of the Lagrangian gradient at the new multipliers (block-diagonal J: each
+        # block's part is its robot's own)
+        y = new.g - old.g - (new.J - old.J).T @ lam if lam.size else new.g - old.g
+        s = new.x - old.x
+        for sl, blk in zip(self.slices, self.blocks):
+            blk.update(s[sl], y[sl])
+
+    def restart_after_failed_search(self, all_nonfinite: bool) -> bool:
+        return any([blk.restart_after_failed_search(all_nonfinite) for blk in self.blocks])
+
+    def note_step(self, alpha: float) -> None:
+        for blk in self.blocks:
+            blk.note_step(alpha)
+
+    def expects_restart(self, alpha: float) -> bool:
+        return any(blk.expects_restart(alpha) for blk in self.blocks)
+
+    def warm_matrix(self) -> Optional[np.ndarray]:
+        if not self.blocks:
+            return None
+        B = np.zeros((self.n, self.n))
+        for sl, blk in zip(self.slices, self.blocks):
+            B[sl, sl] = blk.B
+        return B
+
+
+# ---------------------------------------------------------------------------- the QP
+def _backend_base() -> type:
+    import sqpkit
+
+    return sqpkit.QPBackend
+
+
+class BlockQP(_backend_base()):  # type: ignore[misc]
+    """A QP backend that solves a block-separable QP block by block with another backend.
+
+    The batch's QP subproblem is separable: its Hessian and its constraint Jacobian are block
+    diagonal over the robots and the bounds are per variable, so it is the robots' own QPs side
+    by side, and solving each on its own (with its part of the dual warm start) gives the same
+    solution at a fraction of the cost of one dense QP of all the variables (a dense QP solver's
+    work grows with the cube of its size). A QP of any other shape (sqpkit's elastic QP, with
+    its extra variables) goes to the inner backend whole. Answers are stacked in sqpkit's
+    convention; sqpkit checks them as any backend's.
+
+    Parameters
+    ----------
+    inner : str or None
+        The sqpkit backend that solves each block (None: sqpkit's default, DAQP).
+    """
+
+    def __init__(self, inner: Optional[str] = None):
+        import sqpkit
+
+        super().__init__()
+        self.inner = sqpkit.qp.make_backend(sqpkit.DEFAULT_BACKEND if inner is None else inner)
+        self.name = self.inner.name
+        self.warm_start = self.inner.warm_start
+        self.slices: list[slice] = []
+        self.row_slices: list[slice] = []
+        self.n = self.m = 0
+        self.whole = 0  # QPs solved whole (another shape: the elastic QP)
+
+    def set_blocks(self, slices: Sequence[slice], row_slices: Sequence[slice]) -> None:
+        """The blocks of the next QPs: each block's variables and rows."""
+        self.slices, self.row_slices = list(slices), list(row_slices)
+        self.n = self.slices[-1].stop if self.slices else 0
+        self.m = self.row_slices[-1].stop if self.row_slices else 0
+
+    def set_time_limit(self, seconds: Optional[float]) -> None:
+        super().set_time_limit(seconds)
+        self.inner.set_time_limit(seconds)
+
+    def solve(self, qp: Any, x0: Any = None, lam0: Any = None, z0: Any = None) -> Any:
+        from sqpkit.qp import QPAnswer, QPData
+
+        n, m = qp.n, qp.m
+        if n != self.n or m != self.m or not self.slices:
+            self.whole += 1
+            return self.inner.solve(qp, x0, lam0, z0)
+        x, lam, z = np.empty(n), np.empty(m), np.empty(n)
+        seconds = 0.0
+        for sl, rs in zip(self.slices, self.row_slices):
+            rows = slice(n + rs.start, n + rs.stop)
+            sub = QPData.stacked(qp.P[sl, sl], qp.q[sl], qp.C[rs, sl],
+                                 np.concatenate((qp.lo[sl], qp.lo[rows])),
+                                 np.concatenate((qp.up[sl], qp.up[rows])))
+            ans = self.inner.solve(sub, None if x0 is None else x0[sl],
+                                   None if lam0 is None else lam0[rs],
+                                   None if z0 is None else z0[sl])
+            seconds += ans.solve_time
+            if not ans.found or ans.x is None or ans.lam is None or ans.z is None:
+                return QPAnswer(False, backend=self.name, solve_time=seconds,
+                                extras={"block": sl, **ans.extras})
+            x[sl], lam[rs], z[sl] = ans.x, ans.lam, ans.z
+        return QPAnswer(True, x=x, lam=lam, z=z, backend=self.name, solve_time=seconds)
+
+
+# ---------------------------------------------------------------------------- the problem
+class _Stacked:
+    """The local costs, collision penalties and collision rows of several robots evaluated
+    together, vectorised over the robots: the formulas of :mod:`dmpc.cost` (closed-form
+    rollout, adjoint gradient, analytic row Jacobian) on arrays with a leading robot axis, the
+    robots' consensus terms padded with zero weights to the largest count. Cached per ``x``."""
+
+    def __init__(self, lps: Sequence[LocalProblem]):
+        from .model import _mask
+
+        self.R, self.Np, self.Ts = len(lps), lps[0].horizon, lps[0].Ts
+        self.n = 3 * self.Np
+        K = self.Np + 1
+        T = max(lp.cost.targets.shape[0] for lp in lps)
+        self.X0 = np.stack([lp.x_init for lp in lps])
+        self.z0 = self.X0[:, 0] + 1j * self.X0[:, 1]
+        self.tgt = np.zeros((self.R, T, K, 3))
+        self.Wd = np.zeros((self.R, T, K, 3))
+        for r, lp in enumerate(lps):
+            t = lp.cost.targets.shape[0]
+            self.tgt[r, :t] = lp.cost.targets
+            self.Wd[r, :t] = lp.cost._Wd
+        self.Rd2 = 2.0 * np.stack([np.asarray(lp.cost._Rdiag) for lp in lps])[:, None, :]
+        pen = [(r, lp.cost) for r, lp in enumerate(lps) if lp.cost.others is not None]
+        self.pr = np.concatenate([np.full(c.other_steps.size, r) for r, c in pen]) if pen \
+            else np.zeros(0, dtype=int)
+        self.pk = np.concatenate([c.other_steps for _, c in pen]) if pen else self.pr
+        self.poc = np.concatenate([c._oc for _, c in pen]) if pen else np.zeros(0, complex)
+        self.pds = np.concatenate([np.full(c.other_steps.size, c.d_safe) for _, c in pen]) \
+            if pen else np.zeros(0)
+        self.pw = np.concatenate([np.full(c.other_steps.size, c.penalty_weight)
+                                  for _, c in pen]) if pen else np.zeros(0)
+        col = [(r, lp.collision) for r, lp in enumerate(lps) if lp.collision is not None]
+        self.cr = np.concatenate([np.full(c.m, r) for r, c in col]) if col \
+            else np.zeros(0, dtype=int)
+        self.ck = np.concatenate([c.steps for _, c in col]) if col else self.cr
+        self.coc = np.concatenate([c._oc for _, c in col]) if col else np.zeros(0, complex)
+        self.cds2 = np.concatenate([np.full(c.m, c._ds2) for _, c in col]) if col \
+            else np.zeros(0)
+        self.cM = _mask(self.Np)[self.ck]
+        self.m = self.cr.size
+        self._key: Optional[bytes] = None
+        self._g: Optional[np.ndarray] = None
+
+    @classmethod
+    def of(cls, lps: Sequence[LocalProblem]) -> Optional["_Stacked"]:
+        """The stacked evaluation of ``lps``, or None when they do not share horizon and
+        sampling time or a weight is not diagonal (then each robot's own functions serve)."""
+        lp0 = lps[0]
+        if any(lp.horizon != lp0.horizon or lp.Ts != lp0.Ts or not lp.cost._diag
+               or lp.cost._Rdiag is None for lp in lps):
+            return None
+        return cls(lps)
+
+    def _at(self, x: np.ndarray) -> None:
+        key = x.tobytes()
+        if key == self._key:
+            return
+        R, Np, Ts = self.R, self.Np, self.Ts
+        U = np.array(x, dtype=float).reshape(R, Np, 3)
+        th = np.empty((R, Np + 1))
+        th[:, 0] = 0.0
+        np.cumsum(U[:, :, 2], axis=1, out=th[:, 1:])
+        th *= Ts
+        th += self.X0[:, 2:3]
+        E = np.exp(1j * th[:, :-1])
+        E *= Ts
+        z = np.empty((R, Np + 1), dtype=complex)
+        z[:, 0] = 0.0
+        np.cumsum(E * (U[:, :, 0] + 1j * U[:, :, 1]), axis=1, out=z[:, 1:])
+        z += self.z0[:, None]
+        X = np.stack((z.real, z.imag, th), axis=-1)  # (R, K, 3)
+        e = X[:, None] - self.tgt  # (R, T, K, 3)
+        h = e[..., 2]
+        h += np.pi
+        np.mod(h, 2.0 * np.pi, out=h)
+        h -= np.pi
+        We = self.Wd * e
+        f = float(np.vdot(e, We)) + 0.5 * float(np.vdot(U * self.Rd2, U))
+        gX = We.sum(axis=1)
+        gX *= 2.0
+        if self.pr.size:  # the collision penalty
+            d = z[self.pr, self.pk] - self.poc
+            dist = np.abs(d)
+            viol = np.maximum(self.pds - dist, 0.0)
+            f += float((self.pw * viol) @ viol)
+            act = viol > 0
+            if np.any(act):
+                g = (-2.0 * self.pw[act]) * viol[act] * (d[act] / dist[act])
+                np.add.at(gX[:, :, 0], (self.pr[act], self.pk[act]), g.real)
+                np.add.at(gX[:, :, 1], (self.pr[act], self.pk[act]), g.imag)
+        self._U, self._E, self._z, self._f, self._gX = U, E, z, f, gX
+        self._g = None
+        self._key = key
+
+    def fun(self, x: np.ndarray) -> float:
+        self._at(x)
+        return self._f
+
+    def jac(self, x: np.ndarray) -> np.ndarray:
+        self._at(x)
+        if self._g is None:
+            gX, z, E, Ts = self._gX, self._z, self._E, self.Ts
+            gp = gX[:, 1:, 0] + 1j * gX[:, 1:, 1]  # (R, Np)
+            A = np.empty((self.R, self.Np, 3), dtype=complex)
+            A[:, :, 0] = gp
+            A[:, :, 1] = np.conj(gp) * z[:, 1:]
+            A[:, :, 2] = gX[:, 1:, 2]
+            C = np.cumsum(A[:, ::-1], axis=1)[:, ::-1]
+            cG = np.conj(C[:, :, 0])
+            P = cG * E
+            out = np.empty((self.R, self.Np, 3))
+            out[:, :, 0] = P.real
+            out[:, :, 1] = -P.imag
+            out[:, :, 2] = Ts * (C[:, :, 2].real - (C[:, :, 1] - cG * z[:, 1:]).imag)
+            out += self.Rd2 * self._U
+            self._g = out.reshape(-1)
+        return self._g.copy()
+
+    def cons(self, x: np.ndarray) -> np.ndarray:
+        self._at(x)
+        d = self._z[self.cr, self.ck] - self.coc
+        return d.real ** 2 + d.imag ** 2 - self.cds2
+
+    def cons_jac(self, x: np.ndarray) -> np.ndarray:
+        self._at(x)
+        z, m = self._z, self.m
+        zk = z[self.cr, self.ck]
+        cd = np.conj(zk - self.coc)[:, None] * self.cM  # (m, Np)
+        P = cd * self._E[self.cr]
+        Q = cd * (zk[:, None] - z[self.cr, 1:])
+        Jr = np.empty((m, self.Np, 3))
+        Jr[:, :, 0] = P.real
+        Jr[:, :, 1] = -P.imag
+        Jr[:, :, 2] = -self.Ts * Q.imag
+        Jr *= 2.0
+        J = np.zeros((m, self.R, self.n))
+        J[np.arange(m), self.cr] = Jr.reshape(m, self.n)
+        return J.reshape(m, self.R * self.n)
+
+
+class BatchProblem:
+    """The stacked NLP of several robots' local problems (see the module docstring).
+
+    Parameters
+    ----------
+    lps : sequence of LocalProblem
+        The robots' problems of one step (condensed, analytic gradient).
+    stacked : bool
+        Evaluate the robots' functions together, vectorised over the robots
+        (:class:`_Stacked`; the same functions, summed in another order), where their structure
+        allows it (default); False: robot by robot with each problem's own functions.
+
+    Attributes
+    ----------
+    slices : list of slice
+        Each robot's variables in the stacked ``x``.
+    row_slices : list of slice
+        Each robot's collision rows in the stacked constraint (empty slice: none).
+    problem : sqpkit.Problem
+        The stacked problem.
+    x0, lb, ub : ndarray, shape (n,)
+    """
+
+    def __init__(self, lps: Sequence[LocalProblem], stacked: bool = True):
+        import sqpkit
+        from scipy.optimize import Bounds
+
+        self.lps = list(lps)
+        sizes = [lp.n for lp in self.lps]
+        ends = np.cumsum(sizes)
+        self.n = int(ends[-1])
+        self.slices = [slice(int(e - b), int(e)) for b, e in zip(sizes, ends)]
+        rows = [lp.collision.m if lp.collision is not None else 0 for lp in self.lps]
+        rends = np.cumsum(rows)
+        self.m = int(rends[-1])
+        self.row_slices = [slice(int(e - r), int(e)) for r, e in zip(rows, rends)]
+        self._with_rows = [(i, lp) for i, lp in enumerate(self.lps) if lp.collision is not None]
+        #: the robots' functions evaluated together (NumPy over the robots), when they share
+        #: horizon, sampling time and diagonal weights; else robot by robot
+        self.stacked = _Stacked.of(self.lps) if stacked else None
+        self.x0 = np.concatenate([lp.x0 for lp in self.lps])
+        self.lb = np.concatenate([lp.lb for lp in self.lps])
+        self.ub = np.concatenate([lp.ub for lp in self.lps])
+        cons = []
+        if self.m:
+            cons = [{"type": "ineq", "fun": self.cons, "jac": self.cons_jac}]
+        self.problem = sqpkit.Problem(self.fun, self.n, jac=self.jac,
+                                      bounds=Bounds(self.lb, self.ub), constraints=cons)
+
+    def fun(self, x: np.ndarray) -> float:
+        """Sum of the local costs."""
+        if self.stacked is not None:
+            return self.stacked.fun(x)
+        return float(sum(lp.cost.fun(x[sl]) for lp, sl in zip(self.lps, self.slices)))
+
+    def jac(self, x: np.ndarray) -> np.ndarray:
+        """Stacked local gradients, shape (n,)."""
+        if self.stacked is not None:
+            return self.stacked.jac(x)
+        return np.concatenate([lp.cost.jac(x[sl]) for lp, sl in zip(self.lps, self.slices)])
+
+    def cons(self, x: np.ndarray) -> np.ndarray:
+        """Stacked collision rows, shape (m,) (``>= 0`` feasible)."""
+        if self.stacked is not None:
+            return self.stacked.cons(x)
+        return np.concatenate([lp.collision.fun(x[self.slices[i]])  # type: ignore[union-attr]
+                               for i, lp in self._with_rows])
+
+    def cons_jac(self, x: np.ndarray) -> np.ndarray:
+        """Block-diagonal Jacobian of the stacked rows, shape (m, n)."""
+        if self.stacked is not None:
+            return self.stacked.cons_jac(x)
+        J = np.zeros((self.m, self.n))
+        for i, lp in self._with_rows:
+            sl = self.slices[i]
+            J[self.row_slices[i], sl] = lp.collision.jac(x[sl])  # type: ignore[union-attr]
+        return J
+
+    def robot_kkts(self, x: np.ndarray, lam: np.ndarray, z: np.ndarray) -> list:
+        """Every robot's own KKT residuals (``sqpkit.KKTMeasure``) at the stacked point ``x``
+        with the stacked multipliers ``lam`` (rows) and ``z`` (bounds): the functions are
+        evaluated once for all robots and each robot's part tested on its own."""
+        import sqpkit
+
+        g = self.jac(x)
+        c = self.cons(x) if self.m else np.zeros(0)
+        J = self.cons_jac(x) if self.m else np.zeros((0, self.n))
+        out = []
+        for lp, sl, rs in zip(self.lps, self.slices, self.row_slices):
+            ci = c[rs]
+            out.append(sqpkit.kkt_residuals(g[sl], J[rs, sl], ci, np.zeros(ci.size),
+                                            np.full(ci.size, np.inf), x[sl], lp.lb, lp.ub,
+                                            lam[rs], z[sl]))
+        return out
+
+    def robot_kkt(self, i: int, x: np.ndarray, lam: np.ndarray, z: np.ndarray) -> Any:
+        """Robot ``i``'s own KKT residuals (``sqpkit.KKTMeasure``) at its part ``x`` of a
+        solution, with its multipliers ``lam`` (its rows) and ``z`` (its bounds)."""
+        import sqpkit
+
+        lp = self.lps[i]
+        g = lp.cost.jac(x)
+        if lp.collision is not None:
+            c, J = lp.collision.fun(x), lp.collision.jac(x)
+        else:
+            c, J = np.zeros(0), np.zeros((0, lp.n))
+        return sqpkit.kkt_residuals(g, J, c, np.zeros(c.size), np.full(c.size, np.inf), x,
+                                    lp.lb, lp.ub, lam, z)
+
+
+# ---------------------------------------------------------------------------- the solver
+@dataclass
+class RobotPart:
+    """One robot's part of a batched solve: what the controller needs of a local result.
+
+    ``success`` is the robot's own KKT test; ``state`` a ``sqpkit.WarmStart`` with the
+    robot's block of the quasi-Newton matrix, its multipliers and its part of the last step (the
+    next step's warm start, batched or on its own); ``nit``, ``nfev`` are the batch's (each
+    robot's functions were evaluated that often).
+    """
+
+    x: np.ndarray
+    success: bool
+    status: Any
+    message: str
+    nit: int
+    nfev: int
+    maxcv: float
+    kkt: Any
+    state: Any
+    qp_solvers: Any = None
+
+
+class BatchSolver:
+    """One ``sqpkit.SQP`` that solves the local problems of one step together.
+
+    Parameters
+    ----------
+    cfg : ScenarioConfig
+        The scenario (``solver`` section: QP backend, tolerance, iteration limit, Hessian).
+    sizes : sequence of int
+        Variables per robot of the batch (``3 Np`` each).
+    """
+
+    def __init__(self, cfg: Any, sizes: Sequence[int]):
+        import sqpkit
+
+        s = cfg.solver
+        self.cfg = cfg
+        self.sizes = tuple(sizes)
+        self.tol = s.tol
+        self.hessian = BlockQuasiNewton(self.sizes, s.hessian)
+        self.qp = BlockQP(s.qp_solver)
+        self.sqp = sqpkit.SQP(qp_solver=self.qp, hessian=self.hessian, tol=s.tol,
+                              max_iter=s.max_iter)
+        self.constraint_tol = self.sqp.options.constraint_tol
+        self.real_time = s.real_time
+        self.quasi_newton_init = s.quasi_newton_init
+        self.batches = 0
+        self.batch_failures = 0
+        #: ``SQPResult.time`` of the last batched solve (None before one, or when it raised)
+        self.last_time: Optional[dict] = None
+
+    def warm_start(self, lps: Sequence[LocalProblem], prev: Sequence[Any]) -> Any:
+        """The stacked warm start from each robot's previous answer (``prev[i]``: a result with
+        a ``state``, or None): its quasi-Newton block (without one, the Gauss-Newton matrix at
+        its initial guess, or the identity start with ``quasi_newton_init = 'identity'``),
+        multipliers where their size fits its rows (else zeros), bound multipliers and step."""
+        import sqpkit
+
+        n = sum(lp.n for lp in lps)
+        B = np.zeros((n, n))
+        lam, z, d = [], [], []
+        o = 0
+        for lp, p in zip(lps, prev):
+            sl = slice(o, o + lp.n)
+            o += lp.n
+            st = getattr(p, "state", None) if p is not None else None
+            m = lp.collision.m if lp.collision is not None else 0
+            Bi = st.sized("B", (lp.n, lp.n)) if st is not None else None
+            if Bi is not None:
+                B[sl, sl] = Bi
+            elif self.quasi_newton_init == "gauss-newton":
+                B[sl, sl] = lp.cost.hess_gn(lp.x0)
+            li = st.sized("lam", (m,)) if st is not None else None
+            zi = st.sized("z", (lp.n,)) if st is not None else None
+            di = st.sized("d", (lp.n,)) if st is not None else None
+            lam.append(np.zeros(m) if li is None else li)
+            z.append(np.zeros(lp.n) if zi is None else zi)
+            d.append(np.zeros(lp.n) if di is None else di)
+        return sqpkit.WarmStart(B=B, lam=np.concatenate(lam), z=np.concatenate(z),
+                                d=np.concatenate(d))
+
+    def solve(self, lps: Sequence[LocalProblem], prev: Sequence[Any]
+              ) -> tuple[list[Optional[RobotPart]], Optional[BaseException], float]:
+        """Solve the problems ``lps`` together, warm-started from ``prev``.
+
+        Returns
+        -------
+        parts : list of RobotPart or None
+            Each robot's part; None where it must be solved again on its own (its part failed
+            its own KKT test, or the batch failed without a usable part).
+        error : Exception or None
+            What the batch raised (then every part is None).
+        seconds : float
+            Wall time of the batched solve (building the stacked problem included).
+        """
+        t0 = time.perf_counter()
+        self.batches += 1
+        self.last_time = None
+        try:
+            bp = BatchProblem(lps)
+            self.qp.set_blocks(bp.slices, bp.row_slices)
+            res = self.sqp.solve(bp.problem, bp.x0, warm_start=self.warm_start(lps, prev))
+            self.last_time = dict(res.time)
+            parts = self._split(bp, res)
+        except Exception as exc:  # a failed batch falls back per robot, counted
+            self.batch_failures += 1
+            return [None] * len(lps), exc, time.perf_counter() - t0
+        if not res.success:
+            self.batch_failures += 1
+        return parts, None, time.perf_counter() - t0
+
+    def _split(self, bp: BatchProblem, res: Any) -> list[Optional[RobotPart]]:
+        """Each robot's part of ``res``, tested on its own (None: to be solved again)."""
+        import sqpkit
+
+        lam_all = res.multipliers[0] if bp.m else np.zeros(0)
+        B = res.state.B
+        d = res.state.d
+        budget = self.real_time and res.status in (sqpkit.Status.MAX_ITER,)
+        parts: list[Optional[RobotPart]] = []
+        kkts = bp.robot_kkts(res.x, lam_all, res.bound_multipliers)
+        for i, kkt in enumerate(kkts):
+            sl, rs = bp.slices[i], bp.row_slices[i]
+            x = res.x[sl].copy()
+            lam, z = lam_all[rs].copy(), res.bound_multipliers[sl].copy()
+            # the robot's own test decides (a KKT point of its problem whatever the batch's
+            # status: the batch's best point with the multipliers returned with it)
+            ok = bool(kkt.holds(self.tol, self.constraint_tol))
+            if not ok and not budget:
+                parts.append(None)
+                continue
+            state = sqpkit.WarmStart.of_solve(None if B is None else B[sl, sl].copy(), lam, z,
+                                              None if d is None else d[sl].copy())
+            status = sqpkit.Status.SUCCESS if ok else res.status
+            parts.append(RobotPart(x=x, success=ok, status=status,
+                                   message=status.message, nit=int(res.nit),
+                                   nfev=int(res.nfev), maxcv=float(kkt.feasibility), kkt=kkt,
+                                   state=state, qp_solvers=res.qp_solvers))
+        return parts
