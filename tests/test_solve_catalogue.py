@@ -88,8 +88,6 @@ KNOWN: dict[tuple[str, str, str, str], str] = {
     ('hs033', 'analytic', 'exact', 'qpalm'): _R2,
     ('hs033', 'analytic', 'exact', 'quadprog'): _R2,
     ('hs033', 'analytic', 'exact', 'scs'): _R2,
-    ('hs038', '2-point', 'bfgs', 'osqp'): _R3,
-    ('hs038', '2-point', 'bfgs', 'piqp'): _R4,
     ('hs046', '2-point', 'exact', 'clarabel'): _R5,
     ('hs046', '2-point', 'exact', 'cvxopt'): _R5,
     ('hs046', '2-point', 'exact', 'daqp'): _R5,
@@ -100,11 +98,6 @@ KNOWN: dict[tuple[str, str, str, str], str] = {
     ('hs046', '2-point', 'exact', 'qpalm'): _R5,
     ('hs046', '2-point', 'exact', 'quadprog'): _R5,
     ('hs046', '2-point', 'exact', 'scs'): _R5,
-    ('hs056', '2-point', 'exact', 'daqp'): _R6,
-    ('hs056', '3-point', 'exact', 'ecos'): _R6,
-    ('hs056', '3-point', 'exact', 'highs'): _R6,
-    ('hs056', '3-point', 'exact', 'qpalm'): _R6,
-    ('hs056', 'analytic', 'exact', 'daqp'): _R6,
     ('hs056', 'analytic', 'exact', 'piqp'): _R6,
     ('hs104', '2-point', 'exact', 'scs'): _R7,
     ('hs106', '2-point', 'exact', 'clarabel'): _R8,
@@ -142,6 +135,30 @@ KNOWN: dict[tuple[str, str, str, str], str] = {
     ('hs108', 'analytic', 'bfgs', 'clarabel'): _R9,
 }
 
+_R11 = ("which KKT point the exact-Hessian iteration reaches on hs056 (the minimiser f* = -3.456, "
+        "the non-minimising one at f = 0, or neither within max_iter: ~120 iterations) depends on "
+        "the CPU's floating-point kernels")
+_R12 = ("forward differences and inexact QP steps near the optimum: whether the line search "
+        "fails depends on the CPU's floating-point kernels")
+
+#: Outcomes that differ between machines with the same code and the same packages: seen to pass
+#: on one and fail on the other of an Intel Xeon (the machine KNOWN was made on) and an AMD EPYC
+#: (2026-12-18), with identical iterates before and after every change on each machine. They run
+#: as non-strict xfails, like UNSTABLE; every other key stays strict.
+CPU_DEPENDENT: dict[tuple[str, str, str, str], str] = {
+    ('hs056', '2-point', 'exact', 'daqp'): _R11,
+    ('hs056', 'analytic', 'exact', 'daqp'): _R11,
+    ('hs056', '3-point', 'exact', 'ecos'): _R11,
+    ('hs056', '3-point', 'exact', 'highs'): _R11,
+    ('hs056', '3-point', 'exact', 'qpalm'): _R11,
+    ('hs056', '2-point', 'exact', 'clarabel'): _R11,
+    ('hs056', '3-point', 'exact', 'cvxopt'): _R11,
+    ('hs056', 'analytic', 'exact', 'quadprog'): _R11,
+    ('hs056', '3-point', 'exact', 'quadprog'): _R11,
+    ('hs038', '2-point', 'bfgs', 'osqp'): _R12,
+    ('hs038', '2-point', 'bfgs', 'piqp'): _R12,
+}
+
 #: proxqp's answers depend on the memory layout of its inputs (the same solve from the same
 #: start differs in the last digits from one process to another, and changed status with the
 #: `history` option on or off), so its pass/fail near a tolerance is not reproducible: these
@@ -161,6 +178,8 @@ UNSTABLE: dict[tuple[str, str, str, str], str] = {
     ('hs106', 'analytic', 'exact', 'proxqp'): _R8,
     ('hs056', '2-point', 'exact', 'proxqp'): _R6,
     ('hs056', '3-point', 'exact', 'proxqp'): _R6,
+    ('hs035', '3-point', 'bfgs', 'proxqp'): ("forward differences and proxqp's inexact steps: "
+                                             "the line search fails near the optimum"),
 }
 
 
@@ -177,8 +196,9 @@ def _cases():
                 marks = []
                 if key in KNOWN:
                     marks = [pytest.mark.xfail(strict=True, reason=KNOWN[key])]
-                elif key in UNSTABLE:
-                    marks = [pytest.mark.xfail(strict=False, reason=UNSTABLE[key])]
+                elif key in UNSTABLE or key in CPU_DEPENDENT:
+                    reason = UNSTABLE.get(key) or CPU_DEPENDENT[key]
+                    marks = [pytest.mark.xfail(strict=False, reason=reason)]
                 yield pytest.param(*key, marks=marks, id="-".join(key))
 
 
@@ -234,8 +254,9 @@ def test_every_backend(name, jac, hess, backend):
 
 def test_known_failure_keys_exist():
     """Every key names a catalogue problem, a mode and a backend (no stale or wildcard keys)."""
-    for name, jac, hess, backend in [*KNOWN, *UNSTABLE]:
+    for name, jac, hess, backend in [*KNOWN, *UNSTABLE, *CPU_DEPENDENT]:
         assert name in FEASIBLE and (jac, hess) in MODES and isinstance(backend, str)
+    assert not (set(KNOWN) & set(CPU_DEPENDENT)) and not (set(UNSTABLE) & set(CPU_DEPENDENT))
 
 
 @pytest.mark.parametrize("name", INFEASIBLE)
