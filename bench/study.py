@@ -50,6 +50,7 @@ STUDIES: dict[str, str] = {
     "memory": "bench.study_memory",
     "backends": "bench.study_backends",
     "comms": "bench.study_comms",
+    "quadratics": "bench.study_quadratics",
 }
 
 #: Where the studies write their results by default.

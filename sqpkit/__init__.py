@@ -11,6 +11,7 @@ from .exceptions import BackendNotFoundError, ProblemDefinitionError, SQPError, 
 from .hessian import (BFGS, SR1, BlockBFGS, Exact, HessianApproximation, HessianStrategy,
                       convexify)
 from .kkt import KKTMeasure, kkt_residuals
+from .lbfgs import LBFGS
 from .options import InvalidOptionError, SQPOptions
 from .problem import Problem
 from .qp import DEFAULT_BACKEND, QPBackend, available_backends
@@ -35,6 +36,7 @@ __all__ = [
     "SR1",
     "Exact",
     "BlockBFGS",
+    "LBFGS",
     "HessianStrategy",
     "HessianApproximation",
     "convexify",

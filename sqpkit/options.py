@@ -94,6 +94,16 @@ class SQPOptions:
         returns a scipy.sparse matrix, a ``LinearConstraint`` has a sparse ``A``, or a
         ``NonlinearConstraint`` has a ``finite_diff_jac_sparsity``), unless the chosen
         ``qp_solver`` is a dense one.
+    limited_memory : bool or 'auto'
+        Limited-memory BFGS (:class:`~sqpkit.LBFGS`, compact form, the bound-constrained
+        step solved by gradient projection: :mod:`sqpkit.boxqp`; memory O(n * lbfgs_memory),
+        no n x n array) in place of the dense BFGS matrix, for problems whose only
+        constraints are bounds. ``'auto'`` (default) takes it with ``hessian='bfgs'`` when the
+        problem has no constraint rows and ``n >= LBFGS_AUTO_MIN_N`` (100, see
+        :mod:`sqpkit.lbfgs`); True always with ``hessian='bfgs'`` (an error with constraint
+        rows); False never.
+    lbfgs_memory : int
+        Pairs the limited-memory BFGS keeps (default 10, :data:`sqpkit.lbfgs.LBFGS_MEMORY`).
     verbose : bool
         Print an iteration table.
     history : bool
@@ -119,6 +129,8 @@ class SQPOptions:
     finite_diff_rel_step: float | None = None
     infinite_bound: float = INFINITE_BOUND
     sparse: Any = "auto"
+    limited_memory: Any = "auto"
+    lbfgs_memory: int = 10
     verbose: bool = False
     history: bool = False
 
@@ -131,7 +143,8 @@ class SQPOptions:
                 raise InvalidOptionError(f"option {name}={v!r} must be a positive number.")
         if not _is_real(self.armijo) or not 0 < self.armijo < 0.5:
             raise InvalidOptionError(f"option armijo={self.armijo!r} must be in (0, 0.5).")
-        for name, least in (("max_iter", 0), ("stall_iter", 1), ("max_trials", 1)):
+        for name, least in (("max_iter", 0), ("stall_iter", 1), ("max_trials", 1),
+                            ("lbfgs_memory", 1)):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < least:
                 raise InvalidOptionError(f"option {name}={v!r} must be an integer >= {least}.")
@@ -142,6 +155,9 @@ class SQPOptions:
         if self.sparse not in (True, False, "auto"):
             raise InvalidOptionError(f"option sparse={self.sparse!r} must be True, False or "
                                      "'auto'.")
+        if self.limited_memory not in (True, False, "auto"):
+            raise InvalidOptionError(f"option limited_memory={self.limited_memory!r} must be "
+                                     "True, False or 'auto'.")
         if self.qp_options is not None and not isinstance(self.qp_options, dict):
             raise InvalidOptionError(
                 f"option qp_options={self.qp_options!r} must be a dict of backend settings or "

@@ -21,6 +21,7 @@ from typing import Any, Callable, Literal
 import numpy as np
 import scipy.sparse as sp
 
+from . import lbfgs
 from .derivatives import Evaluator
 from .exceptions import InvalidOptionError, ProblemDefinitionError
 from .hessian import BlockBFGS, HessianStrategy, make_hessian
@@ -174,12 +175,14 @@ class _Solve:
             )
         self.term = Termination(self.opt, ev, self.kkt, sqp.clock, t0)
         self.report.ev = ev
-        it = self._path(sqp, exact)
-        hessian = make_hessian(sqp.hessian, sparse=ev.sparse)
+        lm = lbfgs.limited_memory_strategy(sqp.hessian, self.opt, problem)  # (L-BFGS path)
+        it = self._path(sqp, exact) if lm is None else lbfgs.start(ev, self.kkt)
+        hessian = lm or make_hessian(sqp.hessian, sparse=ev.sparse)
         if isinstance(hessian, BlockBFGS):
             hessian.use_structure(it.J, problem.n)
         self.state = self._initial_state(it, hessian, warm)
-        self.stepper = QPStepper(sqp._subproblem_solver(ev.sparse), self.state.counters,
+        qp = sqp._subproblem_solver(ev.sparse) if lm is None else lbfgs.subproblem_solver(self.opt)
+        self.stepper = QPStepper(qp, self.state.counters,
                                  None if self.opt.max_time is None else self.term.time_left)
         self.phi = MeritFunction(ev, self.state.merit)
         # (the bounds of magnitude >= infinite_bound are infinite from here on: ev.lb, ev.ub)
