@@ -75,7 +75,8 @@ class CompactBFGS:
         Minv[odd, odd] = -G.diagonal(1)[::2]
         self.Minv = Minv
         #: ``E M E`` (so that ``B v = delta v - Z^T (E M E) Z v``)
-        self._EME = np.linalg.inv(Minv) * np.multiply.outer(self.E, self.E) if k else Minv
+        self._EE = np.multiply.outer(self.E, self.E)
+        self._EME = np.linalg.inv(Minv) * self._EE if k else Minv
         #: :meth:`solve_free`'s inner matrix with every variable free (made when first used)
         self._full: np.ndarray | None = None
 
@@ -100,7 +101,7 @@ class CompactBFGS:
     def _inner(self, G: np.ndarray) -> np.ndarray:
         """``E K^{-1} E / delta^2`` with ``K = M^{-1} - E G E / delta`` (``G``: the free
         variables' Gram matrix ``Z_F Z_F^T``)."""
-        d, EE = self.delta, np.multiply.outer(self.E, self.E)
+        d, EE = self.delta, self._EE
         K = self.Minv - G * EE / d
         try:
             Kinv = np.linalg.inv(K)
@@ -265,14 +266,15 @@ LBFGS_AUTO_MIN_N = 100
 def limited_memory_strategy(spec: Any, opt: SQPOptions, problem: Problem) -> LBFGS | None:
     """The :class:`LBFGS` strategy of a solve, or None for the others: an :class:`LBFGS`
     instance, or ``hessian='bfgs'`` under option ``limited_memory`` (True; or 'auto' with
-    ``n >= LBFGS_AUTO_MIN_N``) on a problem without constraint rows."""
+    ``n >= LBFGS_AUTO_MIN_N`` unless ``sparse=True`` was asked for, which keeps its
+    partitioned BFGS) on a problem without constraint rows."""
     import copy
 
     if isinstance(spec, LBFGS):
         chosen: LBFGS | None = copy.deepcopy(spec)
     elif spec in ("bfgs", None) and (opt.limited_memory is True or (
-            opt.limited_memory == "auto" and problem.n >= LBFGS_AUTO_MIN_N
-            and not problem.blocks)):
+            opt.limited_memory == "auto" and opt.sparse is not True
+            and problem.n >= LBFGS_AUTO_MIN_N and not problem.blocks)):
         chosen = LBFGS(opt.lbfgs_memory)
     else:
         return None
