@@ -91,7 +91,7 @@ def _solve(solver: str, n: int, kind: str, cap: float) -> dict[str, Any]:
 
 
 def configurations(quick: bool, dense_max_n: int, big: bool) -> list[tuple[str, Any]]:
-    sizes = (100, 300) if quick else SIZES
+    sizes = (100,) if quick else SIZES
     out = []
     for kind in KINDS:
         for n in sizes:

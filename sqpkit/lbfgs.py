@@ -263,17 +263,19 @@ class LBFGS(_Restarts, HessianStrategy):
 LBFGS_AUTO_MIN_N = 100
 
 
-def limited_memory_strategy(spec: Any, opt: SQPOptions, problem: Problem) -> LBFGS | None:
+def limited_memory_strategy(spec: Any, opt: SQPOptions, problem: Problem,
+                            warm_B: Any = None) -> LBFGS | None:
     """The :class:`LBFGS` strategy of a solve, or None for the others: an :class:`LBFGS`
     instance, or ``hessian='bfgs'`` under option ``limited_memory`` (True; or 'auto' with
     ``n >= LBFGS_AUTO_MIN_N`` unless ``sparse=True`` was asked for, which keeps its
-    partitioned BFGS) on a problem without constraint rows."""
+    partitioned BFGS, or the warm start carries an n x n matrix ``warm_B``, which keeps the
+    dense BFGS it came from) on a problem without constraint rows."""
     import copy
 
     if isinstance(spec, LBFGS):
         chosen: LBFGS | None = copy.deepcopy(spec)
     elif spec in ("bfgs", None) and (opt.limited_memory is True or (
-            opt.limited_memory == "auto" and opt.sparse is not True
+            opt.limited_memory == "auto" and opt.sparse is not True and warm_B is None
             and problem.n >= LBFGS_AUTO_MIN_N and not problem.blocks)):
         chosen = LBFGS(opt.lbfgs_memory)
     else:

@@ -100,7 +100,8 @@ class SQPOptions:
         no n x n array) in place of the dense BFGS matrix, for problems whose only
         constraints are bounds. ``'auto'`` (default) takes it with ``hessian='bfgs'`` when the
         problem has no constraint rows and ``n >= LBFGS_AUTO_MIN_N`` (100, see
-        :mod:`sqpkit.lbfgs`), unless ``sparse=True`` (which keeps its partitioned BFGS); True
+        :mod:`sqpkit.lbfgs`), unless ``sparse=True`` (which keeps its partitioned BFGS) or
+        the warm start carries a matrix ``B`` (which keeps the dense BFGS it came from); True
         always with ``hessian='bfgs'`` (an error with constraint rows); False never.
     lbfgs_memory : int
         Pairs the limited-memory BFGS keeps (default 10, :data:`sqpkit.lbfgs.LBFGS_MEMORY`).

@@ -175,7 +175,8 @@ class _Solve:
             )
         self.term = Termination(self.opt, ev, self.kkt, sqp.clock, t0)
         self.report.ev = ev
-        lm = lbfgs.limited_memory_strategy(sqp.hessian, self.opt, problem)  # (L-BFGS path)
+        lm = lbfgs.limited_memory_strategy(sqp.hessian, self.opt, problem,  # (L-BFGS path)
+                                           warm.B if warm is not None else None)
         it = self._path(sqp, exact) if lm is None else lbfgs.start(ev, self.kkt)
         hessian = lm or make_hessian(sqp.hessian, sparse=ev.sparse)
         if isinstance(hessian, BlockBFGS):

@@ -174,6 +174,13 @@ def test_size_rule_and_override():
     r = sqpkit.SQP(hessian=sqpkit.LBFGS(memory=3)).solve(sqpkit.Problem(fs, small.size, jac=gs),
                                                         small)
     assert set(r.qp_solvers) == {"lbfgs-box"} and r.success
+    # a warm start with a dense matrix keeps the dense BFGS it came from (MPC re-solves)
+    dense = sqpkit.minimize(f, x0, jac=g, options={"limited_memory": False})
+    again = sqpkit.SQP().solve(sqpkit.Problem(f, x0.size, jac=g), x0, warm_start=dense)
+    assert set(again.qp_solvers) == {"daqp"} and again.success
+    # an explicit sparse=True keeps its partitioned BFGS
+    r = sqpkit.SQP(sparse=True).solve(sqpkit.Problem(f, x0.size, jac=g), x0)
+    assert "lbfgs-box" not in r.qp_solvers and r.success
 
 
 def test_catalogue_stays_on_the_dense_path():
