@@ -47,6 +47,10 @@ def _discover() -> None:
 
     for name in qpsolvers_.available():
         _FACTORIES[name] = lambda options=None, _n=name: qpsolvers_.QpsolversBackend(_n, options)
+    if "piqp" in _FACTORIES:  # sparse QPs directly, with structure reuse (dense ones unchanged)
+        from . import piqp_
+
+        _FACTORIES["piqp"] = piqp_.PiqpBackend
     try:
         from . import daqp_
 

@@ -1,0 +1,130 @@
+"""PIQP called directly on the sparse path, with structure reuse.
+
+On the sparse path the SQP's QPs keep one sparsity pattern from iteration to iteration (the
+Jacobian's, the Hessian's) and, in MPC, from solve to solve. PIQP (Schwan, Jiang, Kuhn and
+Jones, "PIQP: A Proximal Interior-Point Quadratic Programming Solver", IEEE CDC 2023) takes
+new values for an unchanged pattern through ``SparseSolver.update``, which keeps its symbolic
+factorisation (the fill-reducing ordering and the KKT pattern) instead of a new ``setup``.
+This backend keeps one ``SparseSolver`` and calls ``update`` whenever the pattern, the split of
+the rows into equalities and inequalities, and which bounds are finite are those of the
+previous call; anything else is a fresh ``setup``. Every answer still goes through sqpkit's
+check (:func:`sqpkit.qp.base.acceptable`) like any other backend's.
+
+Dense QPs (the dense path, or a fallback there) go through qpsolvers exactly as before
+(:class:`~sqpkit.qp.qpsolvers_.QpsolversBackend`), so nothing changes on the dense path.
+
+Conversion at the boundary: sqpkit's rows ``l <= C x <= u`` become PIQP's ``A x = b`` (rows with
+``l == u``) and ``h_l <= G x <= h_u`` (the others, infinite sides kept infinite); PIQP's
+stationarity ``P x + c + A^T y + G^T (z_u - z_l) + z_bu - z_bl = 0`` gives sqpkit's
+(``P x + q = C^T lam + z``) ``lam = -y`` on equality rows, ``lam = z_l - z_u`` on the others
+and ``z = z_bl - z_bu``.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+
+from .base import QPAnswer, QPData
+from .qpsolvers_ import QpsolversBackend
+
+__all__ = ["PiqpBackend"]
+
+
+def _pattern(M: sp.csc_matrix) -> tuple[tuple[int, int], np.ndarray, np.ndarray]:
+    return M.shape, M.indptr, M.indices
+
+
+def _same(a: Any, b: Any) -> bool:
+    if a is None or b is None:
+        return a is b
+    return a[0] == b[0] and np.array_equal(a[1], b[1]) and np.array_equal(a[2], b[2])
+
+
+class PiqpBackend(QpsolversBackend):
+    """PIQP: sparse QPs solved by a persistent ``piqp.SparseSolver`` (``update`` when the
+    structure is unchanged), dense QPs through qpsolvers.
+
+    Attributes
+    ----------
+    n_setup, n_update : int
+        How many sparse solves began with a fresh ``setup`` and how many with an ``update``.
+    """
+
+    def __init__(self, options: dict[str, Any] | None = None):
+        super().__init__("piqp", options)
+        self._solver: Any = None
+        self._key: tuple | None = None
+        self.n_setup = 0
+        self.n_update = 0
+
+    def solve(self, qp, x0=None, lam0=None, z0=None) -> QPAnswer:  # type: ignore[override]
+        if not (sp.issparse(qp.P) or sp.issparse(qp.C)):
+            return super().solve(qp, x0, lam0, z0)
+        t0 = time.perf_counter()
+        try:
+            return self._solve_sparse(qp, t0)
+        except Exception as err:  # noqa: BLE001 - a backend failure is a status, not a crash
+            self._solver = self._key = None
+            return QPAnswer(False, backend=self.name, solve_time=time.perf_counter() - t0,
+                            extras={"error": f"{type(err).__name__}: {err}"})
+
+    def _data(self, qp: QPData) -> tuple[dict[str, Any], tuple, np.ndarray]:
+        """PIQP's arguments, the structure key, and the equality rows."""
+        n, m = qp.n, qp.m
+        P = sp.csc_matrix(qp.P)
+        l, u = qp.l, qp.u  # noqa: E741 (the QP's l <= C x <= u)
+        eq = l == u
+        C = sp.csr_matrix(qp.C) if m else sp.csr_matrix((0, n))
+        A = sp.csc_matrix(C[eq]) if eq.any() else sp.csc_matrix((0, n))
+        G = sp.csc_matrix(C[~eq]) if (~eq).any() else sp.csc_matrix((0, n))
+        for M in (P, A, G):
+            M.sort_indices()
+        args = {"P": P, "c": qp.q, "A": A, "b": l[eq].copy(), "G": G,
+                "h_l": l[~eq].copy(), "h_u": u[~eq].copy(),
+                "x_l": qp.lb.copy(), "x_u": qp.ub.copy()}
+        key = (n, _pattern(P), _pattern(A), _pattern(G), eq.tobytes(),
+               np.isfinite(args["h_l"]).tobytes(), np.isfinite(args["h_u"]).tobytes(),
+               np.isfinite(args["x_l"]).tobytes(), np.isfinite(args["x_u"]).tobytes())
+        return args, key, eq
+
+    def _fresh(self) -> Any:
+        import piqp
+
+        solver = piqp.SparseSolver()
+        solver.settings.verbose = False
+        for k, v in self.options.items():
+            setattr(solver.settings, k, v)
+        return solver
+
+    def _solve_sparse(self, qp: QPData, t0: float) -> QPAnswer:
+        import piqp
+
+        args, key, eq = self._data(qp)
+        old = self._key
+        reuse = self._solver is not None and old is not None and old[0] == key[0] and all(
+            _same(a, b) for a, b in zip(old[1:4], key[1:4])) and old[4:] == key[4:]
+        if reuse:
+            self._solver.update(**args)
+            self.n_update += 1
+        else:
+            self._solver = self._fresh()
+            self._solver.setup(args["P"], args["c"], args["A"], args["b"], args["G"],
+                               args["h_l"], args["h_u"], args["x_l"], args["x_u"])
+            self._key = key
+            self.n_setup += 1
+        status = self._solver.solve()
+        dt = time.perf_counter() - t0
+        if status != piqp.PIQP_SOLVED:
+            return QPAnswer(False, backend=self.name, solve_time=dt,
+                            extras={"status": str(status)})
+        res = self._solver.result
+        lam = np.zeros(qp.m)
+        lam[eq] = -np.asarray(res.y, dtype=float)
+        lam[~eq] = np.asarray(res.z_l, dtype=float) - np.asarray(res.z_u, dtype=float)
+        z = np.asarray(res.z_bl, dtype=float) - np.asarray(res.z_bu, dtype=float)
+        return QPAnswer(True, x=np.array(res.x, dtype=float), lam=lam, z=z, backend=self.name,
+                        solve_time=dt, extras={"reused": reuse})
