@@ -34,9 +34,73 @@ from .config import FORMULATIONS
 from .model import wrap_angle
 from .problem import LocalProblem
 
-__all__ = ["ShootingProblem", "shooting_problem", "ShootingLocalSolver", "FORMULATIONS"]
+__all__ = ["ShootingProblem", "ShootingPatterns", "shooting_problem", "ShootingLocalSolver",
+           "FORMULATIONS"]
 
 _TWO_PI = 2.0 * np.pi
+#: QP backends of the shooting form by preference when none is named (ours, measured per
+#: robot-step at Np = 200: PIQP with structure reuse fastest, then OSQP, Clarabel).
+SHOOTING_QP_ORDER = ("piqp", "osqp", "clarabel")
+
+
+class _Layout:
+    """A fixed sparsity pattern given as COO ``(rows, cols)`` in the order the values are
+    computed, turned once into compressed (CSR or CSC) index arrays and the permutation that
+    puts values into them: each matrix is then one gather and no sort (no duplicates allowed)."""
+
+    def __init__(self, rows: np.ndarray, cols: np.ndarray, shape: tuple[int, int], fmt: str):
+        nnz = rows.size
+        tag = sp.coo_matrix((np.arange(1, nnz + 1, dtype=float), (rows, cols)), shape=shape)
+        M = tag.tocsr() if fmt == "csr" else tag.tocsc()
+        M.sort_indices()
+        if M.nnz != nnz:
+            raise ValueError("a fixed pattern must not repeat an entry")
+        self.perm = M.data.astype(np.int64) - 1
+        self.indices, self.indptr = M.indices.copy(), M.indptr.copy()
+        self.shape, self.cls = shape, (sp.csr_matrix if fmt == "csr" else sp.csc_matrix)
+
+    def matrix(self, values: np.ndarray) -> Any:
+        """The matrix with ``values`` in the COO order of construction."""
+        return self.cls((values[self.perm], self.indices, self.indptr), shape=self.shape)
+
+
+class ShootingPatterns:
+    """The sparsity patterns of the shooting form at horizon ``Np`` (they depend on ``Np``
+    only): variable indices, the dynamics Jacobian (CSR), the cost Hessian and the dynamics
+    Hessian (CSC). Built once and shared by every :class:`ShootingProblem` of that horizon
+    (:class:`ShootingLocalSolver` keeps one per horizon), so a control step builds none."""
+
+    def __init__(self, Np: int):
+        self.Np = Np
+        self.n = n = 6 * Np
+        idx = np.arange(n).reshape(Np, 6)
+        self.iu = idx[:, :3]  # (Np, 3) input indices
+        self.ix = idx[:, 3:]  # (Np, 3) indices of x(k+1)
+        k = np.arange(Np)
+        r = 3 * k
+        # dynamics rows 3k + a:  +I on x(k+1);  -I and the theta column on x(k) (k >= 1);
+        # -Ts R(theta_k) on u(k) (columns vx, vy for rows a = 0, 1; omega for row 2)
+        rows = [r, r + 1, r + 2]
+        cols = [self.ix[:, 0], self.ix[:, 1], self.ix[:, 2]]
+        kk = k[1:]
+        rows += [3 * kk, 3 * kk + 1, 3 * kk + 2, 3 * kk, 3 * kk + 1]
+        cols += [self.ix[kk - 1, 0], self.ix[kk - 1, 1], self.ix[kk - 1, 2],
+                 self.ix[kk - 1, 2], self.ix[kk - 1, 2]]
+        rows += [r, r, r + 1, r + 1, r + 2]
+        cols += [self.iu[:, 0], self.iu[:, 1], self.iu[:, 0], self.iu[:, 1], self.iu[:, 2]]
+        self.jac = _Layout(np.concatenate(rows), np.concatenate(cols), (3 * Np, n), "csr")
+        # Hessian of the cost: 3x3 blocks on each input and each state
+        a, b = np.meshgrid(np.arange(3), np.arange(3), indexing="ij")
+        self.hx_r, self.hx_c = self.ix[:, a.ravel()], self.ix[:, b.ravel()]  # (Np, 9)
+        self.hu_r, self.hu_c = self.iu[:, a.ravel()], self.iu[:, b.ravel()]
+        self.cost_hess = _Layout(np.concatenate([self.hu_r.ravel(), self.hx_r.ravel()]),
+                                 np.concatenate([self.hu_c.ravel(), self.hx_c.ravel()]),
+                                 (n, n), "csc")
+        # Hessian of the dynamics (k >= 1): theta_k with itself, with vx_k and vy_k
+        th = self.ix[kk - 1, 2]
+        self.dyn_hess = _Layout(np.concatenate([th, th, self.iu[kk, 0], th, self.iu[kk, 1]]),
+                                np.concatenate([th, self.iu[kk, 0], th, self.iu[kk, 1], th]),
+                                (n, n), "csc")
 
 
 class ShootingProblem:
@@ -53,7 +117,7 @@ class ShootingProblem:
         by eq. (23), states free).
     """
 
-    def __init__(self, lp: LocalProblem):
+    def __init__(self, lp: LocalProblem, patterns: Optional[ShootingPatterns] = None):
         if lp.collision_mode not in ("constraint", "penalty", "off"):
             raise ValueError(f"collision_mode={lp.collision_mode!r} is not understood")
         self.lp = lp
@@ -70,9 +134,10 @@ class ShootingProblem:
         self.R = st.R
         self.R2 = st.R2
         self.Wsum2 = 2.0 * st.Wsum[1:]  # (Np, 3, 3)
-        idx = np.arange(self.n).reshape(Np, 6)
-        self.iu = idx[:, :3]  # (Np, 3) input indices
-        self.ix = idx[:, 3:]  # (Np, 3) indices of x(k+1)
+        if patterns is None or patterns.Np != Np:
+            patterns = ShootingPatterns(Np)
+        self.patterns = pt = patterns
+        self.iu, self.ix = pt.iu, pt.ix
         self.lb = np.full(self.n, -np.inf)
         self.ub = np.full(self.n, np.inf)
         self.lb[self.iu] = lp.lb.reshape(Np, 3)
@@ -84,7 +149,8 @@ class ShootingProblem:
         z0[:, 3:] = X0[1:]
         self.x0 = z0.ravel()
         self.m_dyn = 3 * Np
-        self._build_patterns()
+        self._cost_hess_values = np.concatenate([
+            np.broadcast_to(self.R2.ravel(), (Np, 9)).ravel(), self.Wsum2.reshape(Np, 9).ravel()])
         # collision rows (constraint or penalty) on the positions x(k), k = steps >= 1
         self.col_steps = np.asarray(lp.collision_steps, dtype=int)
         self.col_pos = np.asarray(lp.collision_positions, dtype=float).reshape(-1, 2)
@@ -94,34 +160,6 @@ class ShootingProblem:
         self.w_pen = float(lp.cost.penalty_weight)
         self._col_cols = np.stack([self.ix[self.col_steps - 1, 0],
                                    self.ix[self.col_steps - 1, 1]], axis=1)  # (m, 2)
-
-    # ------------------------------------------------------------------ patterns
-    def _build_patterns(self) -> None:
-        Np = self.Np
-        k = np.arange(Np)
-        r = 3 * k
-        # dynamics rows 3k + a:  +I on x(k+1);  -I and the theta column on x(k) (k >= 1);
-        # -Ts R(theta_k) on u(k) (columns vx, vy for rows a = 0, 1; omega for row 2)
-        rows = [r, r + 1, r + 2]
-        cols = [self.ix[:, 0], self.ix[:, 1], self.ix[:, 2]]
-        kk = k[1:]
-        rows += [3 * kk, 3 * kk + 1, 3 * kk + 2, 3 * kk, 3 * kk + 1]
-        cols += [self.ix[kk - 1, 0], self.ix[kk - 1, 1], self.ix[kk - 1, 2],
-                 self.ix[kk - 1, 2], self.ix[kk - 1, 2]]
-        rows += [r, r, r + 1, r + 1, r + 2]
-        cols += [self.iu[:, 0], self.iu[:, 1], self.iu[:, 0], self.iu[:, 1], self.iu[:, 2]]
-        self._jr = np.concatenate(rows)
-        self._jc = np.concatenate(cols)
-        # Hessian of the cost: 3x3 blocks on each state and each input
-        a, b = np.meshgrid(np.arange(3), np.arange(3), indexing="ij")
-        self._hx_r = self.ix[:, a.ravel()]  # (Np, 9)
-        self._hx_c = self.ix[:, b.ravel()]
-        self._hu_r = self.iu[:, a.ravel()]
-        self._hu_c = self.iu[:, b.ravel()]
-        # Hessian of the dynamics (k >= 1): theta_k with itself, with vx_k and vy_k
-        th = self.ix[kk - 1, 2]
-        self._hd_r = np.concatenate([th, th, self.iu[kk, 0], th, self.iu[kk, 1]])
-        self._hd_c = np.concatenate([th, self.iu[kk, 0], th, self.iu[kk, 1], th])
 
     # ------------------------------------------------------------------ pieces
     def split(self, z: Any) -> tuple[np.ndarray, np.ndarray]:
@@ -176,10 +214,7 @@ class ShootingProblem:
 
     def hess(self, z: Any) -> sp.csc_matrix:
         """Exact cost Hessian (block diagonal), ``scipy.sparse.csc_matrix``."""
-        data = [np.broadcast_to(self.R2.ravel(), (self.Np, 9)).ravel(),
-                self.Wsum2.reshape(self.Np, 9).ravel()]
-        rows = [self._hu_r.ravel(), self._hx_r.ravel()]
-        cols = [self._hu_c.ravel(), self._hx_c.ravel()]
+        pt = self.patterns
         if self.penalty:
             _, X = self.split(z)
             d, dist, viol = self._pen_terms(X)
@@ -191,11 +226,13 @@ class ShootingProblem:
                 nn = nv[:, :, None] * nv[:, None, :]
                 blk = 2.0 * self.w_pen * (nn - s[:, None, None] * (np.eye(2) - nn))
                 c = self._col_cols[act]
-                rows.append(np.repeat(c, 2, axis=1).ravel())
-                cols.append(np.tile(c, (1, 2)).ravel())
-                data.append(blk.ravel())
-        return sp.csc_matrix((np.concatenate(data), (np.concatenate(rows), np.concatenate(cols))),
-                             shape=(self.n, self.n))
+                rows = [pt.hu_r.ravel(), pt.hx_r.ravel(), np.repeat(c, 2, axis=1).ravel()]
+                cols = [pt.hu_c.ravel(), pt.hx_c.ravel(), np.tile(c, (1, 2)).ravel()]
+                data = [self._cost_hess_values, blk.ravel()]
+                return sp.csc_matrix((np.concatenate(data),
+                                      (np.concatenate(rows), np.concatenate(cols))),
+                                     shape=(self.n, self.n))
+        return pt.cost_hess.matrix(self._cost_hess_values)
 
     # dynamics -------------------------------------------------------------
     def _trig(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -225,7 +262,7 @@ class ShootingProblem:
         dth1 = -Ts * (c * U[:, 0] - s * U[:, 1])  # d(row 1)/dtheta_k
         data = np.concatenate([one, one, one, m1, m1, m1, dth0[1:], dth1[1:],
                                -Ts * c, Ts * s, -Ts * s, -Ts * c, -Ts * one])
-        return sp.csr_matrix((data, (self._jr, self._jc)), shape=(self.m_dyn, self.n))
+        return self.patterns.jac.matrix(data)
 
     def dynamics_hess(self, z: Any, v: Any) -> sp.csc_matrix:
         """``sum_i v_i hess(dynamics_i)``, ``scipy.sparse.csc_matrix`` (only theta_k with
@@ -241,7 +278,7 @@ class ShootingProblem:
         t0 = -Ts * (-v0 * s + v1 * c)
         t1 = -Ts * (-v0 * c - v1 * s)
         data = np.concatenate([tt, t0, t0, t1, t1])
-        return sp.csc_matrix((data, (self._hd_r, self._hd_c)), shape=(self.n, self.n))
+        return self.patterns.dyn_hess.matrix(data)
 
     # collision rows -------------------------------------------------------
     def collision(self, z: Any) -> np.ndarray:
@@ -335,9 +372,11 @@ class ShootingProblem:
         return {"x": z, "f": f, "g": ca.vertcat(*g)}, args
 
 
-def shooting_problem(lp: LocalProblem) -> ShootingProblem:
-    """The multiple-shooting form of the condensed local problem ``lp``."""
-    return ShootingProblem(lp)
+def shooting_problem(lp: LocalProblem,
+                     patterns: Optional[ShootingPatterns] = None) -> ShootingProblem:
+    """The multiple-shooting form of the condensed local problem ``lp`` (``patterns``: the
+    :class:`ShootingPatterns` of its horizon, built here when not given)."""
+    return ShootingProblem(lp, patterns)
 
 
 class _InputsResult:
@@ -352,34 +391,50 @@ class _InputsResult:
 
 
 class ShootingLocalSolver:
-    """A persistent ``sqpkit.SQP`` (exact Hessian) on the multiple-shooting form.
+    """A persistent ``sqpkit.SQP`` (exact Hessian, sparse path) on the multiple-shooting form.
 
     The controller hands it the condensed :class:`LocalProblem`; it builds the shooting form,
     solves it, and returns a result whose ``x`` is the input sequence (3 Np) and whose other
     fields (``success``, ``status``, ``nit``, ``maxcv`` ...) are sqpkit's.  The previous
-    shooting result warm-starts the next solve (multipliers, when the sizes agree).
+    shooting result warm-starts the next solve (multipliers, when the sizes agree).  The
+    sparsity patterns are built once per horizon (:class:`ShootingPatterns`), not per step, and
+    the QPs keep one pattern from step to step, which a backend with structure reuse (PIQP's
+    ``update``, :mod:`sqpkit.qp.piqp_`) exploits.
 
     Parameters
     ----------
     qp_solver : str or None
-        sqpkit QP backend.
+        sqpkit QP backend; None takes :data:`SHOOTING_QP_ORDER`'s first installed one
+        (measured: ``bench/results/large_dmpc.md``).
     tol, max_iter, max_time
         As for :class:`dmpc.controller.SqpkitLocalSolver`.
     options : dict, optional
-        Further ``sqpkit.SQP`` options.
+        Further ``sqpkit.SQP`` options (``sparse`` defaults to True: the form is sparse at
+        every horizon).
     """
 
     def __init__(self, qp_solver: Optional[str] = None, tol: float = 1e-6, max_iter: int = 100,
                  max_time: Optional[float] = None, options: Optional[dict] = None):
         import sqpkit
 
-        opts = dict(options or {})
+        if qp_solver is None:
+            have = sqpkit.available_backends()
+            qp_solver = next((b for b in SHOOTING_QP_ORDER if b in have), None)
+        opts = {"sparse": True, **(options or {})}
         opts.update(tol=tol, max_iter=max_iter, max_time=max_time)
         self.sqp = sqpkit.SQP(qp_solver=qp_solver, hessian="exact", **opts)
+        self._patterns: dict[int, ShootingPatterns] = {}
+
+    def patterns(self, Np: int) -> ShootingPatterns:
+        """The patterns of horizon ``Np`` (built on first use, then kept)."""
+        pt = self._patterns.get(Np)
+        if pt is None:
+            pt = self._patterns[Np] = ShootingPatterns(Np)
+        return pt
 
     def solve(self, lp: LocalProblem, warm_start: Any = None) -> Any:
         """Solve the shooting form of ``lp`` from the shifted plan and its rollout."""
-        sh = shooting_problem(lp)
+        sh = shooting_problem(lp, self.patterns(lp.horizon))
         raw_warm = getattr(warm_start, "raw", None)
         if raw_warm is not None and np.shape(raw_warm.x) != (sh.n,):
             raw_warm = None
