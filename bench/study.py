@@ -50,6 +50,7 @@ STUDIES: dict[str, str] = {
     "memory": "bench.study_memory",
     "backends": "bench.study_backends",
     "comms": "bench.study_comms",
+    "large": "bench.study_large",
 }
 
 #: Where the studies write their results by default.

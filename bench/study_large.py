@@ -1,32 +1,37 @@
-"""The large-scale study: COPS 3.0 problems (and the dmpc local problem, multiple-shooting form
-``dmpc`` and condensed form ``dmpc-condensed``, against the horizon Np) at growing mesh sizes,
-solved by sqpkit and its peers.
+"""COPS 3.0 at growing mesh sizes (and the dmpc local problem against the horizon Np, in the
+multiple-shooting form ``dmpc`` and the condensed form ``dmpc-condensed``): sqpkit on its sparse
+path beside IPOPT, blocksqp, fatrop, trust-constr and SLSQP.
 
-Peers: IPOPT (exact Hessian, MUMPS, through CasADi), CasADi's ``blocksqp`` (exact Hessian,
-``schur=False``: the wheel has no HSL ``ma27`` for its Schur path) and ``fatrop`` (tried with
-structure detection; it accepts only explicit stage-wise dynamics ``x+ = F(x, u)``, so the
-trapezoidal COPS forms are recorded as not applicable when its interface rejects them), SciPy's
-``trust-constr`` (sparse Jacobians, sparse exact Hessians) and ``SLSQP`` (dense, gradients and
-Jacobians given) up to ``--slsqp-max-n``, and sqpkit (``SQP(hessian='exact')`` on the public
-``sqpkit.Problem``; dense today) up to ``--sqpkit-max-n``.
+Peers, set up as their experts would (tolerances stated in the result file):
 
-Every run is a fresh subprocess (so a crash, a time-out or a memory blow-up is recorded, not
-fatal): it builds the problem (derivative functions compiled once, timed separately as
-``setup``), resets the peak resident set (``/proc/self/clear_refs``), solves, and reports wall
-time of the solve, iterations, evaluations, the peak resident-set growth during the solve (C/C++
-allocations included) and the objective.  Runs are interleaved over ``--repeats`` rounds and
-summarised by medians.  The objective error is relative to the report's value where the report
-has one at that size (to its digits) and otherwise to a tight IPOPT solve (tol 1e-11) at the
-same size.
+* sqpkit: ``SQP(hessian='exact', sparse=True)`` on the public ``sqpkit.Problem`` (sparse exact
+  Jacobian and Hessians from :mod:`sqpkit.testing.cops`; the sparse path's default QP backend),
+  ``tol`` 1e-6 (its default) and ``constraint_tol`` 1e-8;
+* IPOPT (exact Hessian, MUMPS, through CasADi), ``tol`` 1e-8;
+* CasADi's ``blocksqp`` (exact Hessian, ``schur=False``: the wheel has no HSL ``ma27`` for its
+  Schur path) and ``fatrop`` (structure detection; it accepts only explicit stage-wise
+  dynamics ``x+ = F(x, u)``, so the trapezoidal COPS forms are recorded as errors of its
+  interface), ``opttol`` 1e-8 / its defaults;
+* SciPy's ``trust-constr`` (sparse Jacobians, sparse exact Hessians, ``gtol`` 1e-8) and
+  ``SLSQP`` (dense, gradients and Jacobians given, ``ftol`` 1e-10) up to ``--slsqp-max-n``.
 
-Writes ``<out>.md`` (tables, fitted log-log slopes of time and memory against n, machine and
-versions from :mod:`bench.environment`), ``<out>.json`` (every run) and ``<out>.png`` (time
-against n, log-log, per problem).
+Every run is a fresh subprocess (a crash, a time-out or a memory blow-up is recorded, not
+fatal): it builds the problem (derivative functions compiled once, outside the timed solve),
+resets the peak resident set (``/proc/self/clear_refs``), solves, and reports the wall time of
+the solve, iterations, evaluations, the peak resident-set growth during the solve (C/C++
+allocations included) and the objective. Runs are interleaved over ``--rounds`` rounds
+(:func:`bench.study.interleaved`) and summarised by medians; a failed run is not repeated, and
+a peer that timed out (or took over a quarter of the time-out) skips the larger sizes. The
+objective error is relative to the report's value where the report has one at that size (to
+its digits) and otherwise to a tight IPOPT solve (tol 1e-11) at the same size.
 
-Usage::
+Writes the markdown (tables per problem, fitted log-log slopes of time against n and of memory
+against nnz), the raw runs next to it as ``.json`` and the scaling figure as ``.png``.
 
-    python bench/study_large.py --scale small --repeats 3
-    python bench/study_large.py --problems chain,torsion --sizes 50,100,200 --peers ipopt,sqpkit
+Examples::
+
+    python -m bench study large --scale small --rounds 3
+    python -m bench study large --problems chain,torsion --sizes 50,100,200 --peers ipopt,sqpkit
 """
 
 from __future__ import annotations
@@ -40,10 +45,11 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Any, Optional
+from typing import Any, Optional, Sequence
 
-HERE = Path(__file__).resolve().parent
-ROOT = HERE.parent
+from . import study
+
+ROOT = study.REPO_ROOT
 
 PEERS = ("ipopt", "blocksqp", "fatrop", "trust-constr", "slsqp", "sqpkit")
 
@@ -252,7 +258,7 @@ def _sqpkit_solve(p: Any, max_iter: int, max_time: float) -> dict[str, Any]:
     import sqpkit
 
     problem = p.sqpkit_problem()
-    solver = sqpkit.SQP(hessian="exact", max_iter=max_iter, max_time=max_time)
+    solver = sqpkit.SQP(hessian="exact", sparse=True, max_iter=max_iter, max_time=max_time)
     _peak_reset()
     rss0 = _status_kb("VmRSS")
     t0 = time.perf_counter()
@@ -262,7 +268,8 @@ def _sqpkit_solve(p: Any, max_iter: int, max_time: float) -> dict[str, Any]:
     wall = time.perf_counter() - t0
     return {"setup": 0.0, "time": wall, "rss0": rss0, "fun": float(r.fun), "x": np.asarray(r.x),
             "status": r.status.name, "success": bool(r.success), "nit": int(r.nit),
-            "nfev": int(r.nfev), "nhev": int(getattr(r, "nhev", 0) or 0)}
+            "nfev": int(r.nfev), "nhev": int(getattr(r, "nhev", 0) or 0),
+            "qp": ",".join(sorted(r.qp_solvers))}
 
 
 def worker(spec: dict[str, Any]) -> dict[str, Any]:
@@ -303,7 +310,7 @@ def worker(spec: dict[str, Any]) -> dict[str, Any]:
 
 # ---------------------------------------------------------------------- the driver side
 def _run(spec: dict[str, Any], timeout: float) -> dict[str, Any]:
-    cmd = [sys.executable, str(Path(__file__).resolve()), "--worker", json.dumps(spec)]
+    cmd = [sys.executable, "-m", "bench.study_large", "--worker", json.dumps(spec)]
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH",
                                                                                  "")]))
     t0 = time.perf_counter()
@@ -348,37 +355,37 @@ def _rel_err(fun: Optional[float], ref: Optional[float]) -> Optional[float]:
     return abs(fun - ref) / max(abs(ref), 1e-12)
 
 
+def notes(args: argparse.Namespace) -> list[str]:
+    """The settings of a run, for the result file's header."""
+    return [
+        f"**Rounds:** medians over {args.rounds} interleaved rounds (a failed run is not "
+        "repeated), each run a fresh process; time-out "
+        f"{args.timeout:.0f} s a run (larger sizes skipped for a peer after a time-out or a "
+        "solve over a quarter of it).",
+        f"**Limits:** iterations {args.max_iter} (sqpkit {args.sqpkit_max_iter}); SLSQP up to "
+        f"n = {args.slsqp_max_n}, blocksqp up to {args.blocksqp_max_n}, sqpkit up to "
+        f"{args.sqpkit_max_n}, trust-constr up to {args.trust_max_n}.",
+        "**Tolerances:** sqpkit tol 1e-6, constraint_tol 1e-8 (its defaults), exact Hessian, "
+        "sparse path; IPOPT tol 1e-8 (MUMPS); blocksqp opttol 1e-8; fatrop its defaults; "
+        "trust-constr gtol 1e-8, xtol 1e-12; SLSQP ftol 1e-10. `ok` is each solver's own "
+        "success flag.",
+        "**Columns:** time = wall time of the solve only (problem set-up and derivative "
+        "compilation excluded; CasADi's `nlpsol` construction is `setup`); peak = growth of "
+        "the resident set during the solve [MB]; error = |f - f_ref| / |f_ref| with f_ref "
+        "the report's value at that size (marked R; 5-6 truncated digits, so errors below "
+        "~1e-6 are not resolved) or a tight IPOPT solve (tol 1e-11).",
+    ]
+
+
 def summarise(runs: list[dict[str, Any]], refs: dict[tuple[str, int], dict[str, Any]],
-              env: dict[str, Any], args: argparse.Namespace) -> str:
-    """The markdown report."""
+              args: argparse.Namespace) -> list[str]:
+    """The tables, slopes and reference values (markdown lines, after the header)."""
     from sqpkit.testing import cops
 
     groups: dict[tuple[str, int, str], list[dict[str, Any]]] = {}
     for r in runs:
         groups.setdefault((r["name"], r["size"], r["peer"]), []).append(r)
-    lines = ["# Large-scale study: COPS 3.0 and the dmpc multiple-shooting problem", "",
-             f"Created {env['created']} by `{env['command']}`; machine {env['machine']['cpu']} "
-             f"({env['machine']['cpu_logical']} logical CPUs, {env['machine']['memory_gb']} GB), "
-             f"load {env['machine']['load_avg']}; Python {env['python']['version']}; "
-             + ", ".join(f"{k} {v}" for k, v in env["packages"].items()
-                         if v and k in ("sqpkit", "numpy", "scipy", "casadi", "daqp"))
-             + f"; git {env['git'].get('commit', '')[:10]}"
-             + (" (dirty)" if env["git"].get("dirty") else "") + ".", "",
-             f"Medians over {args.repeats} interleaved rounds (a failed run is not repeated), each "
-             "run a fresh process. "
-             f"Iteration limits: {args.max_iter} (sqpkit {args.sqpkit_max_iter}); "
-             f"time-out {args.timeout:.0f} s a run (larger sizes skipped for a peer after a "
-             "time-out or a solve over a quarter of it); "
-             f"SLSQP up to n = {args.slsqp_max_n}, "
-             f"blocksqp up to {args.blocksqp_max_n}, sqpkit up to {args.sqpkit_max_n}, "
-             f"trust-constr up to {args.trust_max_n}. "
-             "Time: wall time of the solve only (problem set-up and derivative compilation "
-             "excluded, reported as `setup`). Peak: growth of the resident set during the solve "
-             "[MB]. Error: |f - f_ref| / |f_ref| with f_ref the report's value at that size "
-             "(marked R, 5-6 truncated digits: errors below ~1e-6 are not resolved) or a tight "
-             "IPOPT solve (tol 1e-11). Tolerances: IPOPT tol 1e-8; trust-constr gtol 1e-8; SLSQP "
-             "ftol 1e-10; sqpkit tol 1e-6 (its default) with the exact Hessian; blocksqp opttol "
-             "1e-8. `ok` is the solver's own success flag.", ""]
+    lines: list[str] = []
     slopes: list[str] = []
     for name in dict.fromkeys(r["name"] for r in runs):
         sizes = sorted({r["size"] for r in runs if r["name"] == name})
@@ -449,7 +456,7 @@ def summarise(runs: list[dict[str, Any]], refs: dict[tuple[str, int], dict[str, 
             lines.append(f"- {name} {size}: tight IPOPT {ref['ipopt']:.12g} "
                          f"({ref.get('ipopt_status')})"
                          + (f", report {ref['value']}" if ref.get("report") else ""))
-    return "\n".join(lines) + "\n"
+    return lines
 
 
 def figure(runs: list[dict[str, Any]], path: Path, peers: list[str]) -> None:
@@ -489,10 +496,8 @@ def figure(runs: list[dict[str, Any]], path: Path, peers: list[str]) -> None:
     plt.close(fig)
 
 
-def main(argv: Optional[list[str]] = None) -> int:
-    """Run the study (see the module docstring); returns the exit status."""
-    ap = argparse.ArgumentParser(prog="study_large", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--worker", help=argparse.SUPPRESS)
+def build_parser() -> argparse.ArgumentParser:
+    ap = study.parser("large", __doc__, rounds=3)
     ap.add_argument("--scale", choices=sorted(SCALES), default="small",
                     help="preset mesh sizes per problem (default small)")
     ap.add_argument("--problems", default=None,
@@ -501,31 +506,25 @@ def main(argv: Optional[list[str]] = None) -> int:
                     help="comma-separated sizes for every chosen problem (overrides --scale)")
     ap.add_argument("--peers", default=",".join(PEERS),
                     help=f"comma-separated peers among {','.join(PEERS)}")
-    ap.add_argument("--repeats", type=int, default=3, help="interleaved rounds (default 3)")
     ap.add_argument("--timeout", type=float, default=300.0, help="per run [s] (default 300)")
     ap.add_argument("--max-iter", type=int, default=3000,
                     help="iteration limit of the peers (default 3000)")
     ap.add_argument("--sqpkit-max-iter", type=int, default=500,
-                    help="sqpkit's iteration limit (dense iterations are dear; default 500)")
-    ap.add_argument("--sqpkit-max-n", type=int, default=1200,
-                    help="largest n given to sqpkit (dense today; default 1200)")
+                    help="sqpkit's iteration limit (default 500)")
+    ap.add_argument("--sqpkit-max-n", type=int, default=200_000, help="default 200000")
     ap.add_argument("--slsqp-max-n", type=int, default=1200, help="default 1200")
     ap.add_argument("--trust-max-n", type=int, default=20000, help="default 20000")
     ap.add_argument("--blocksqp-max-n", type=int, default=5000, help="default 5000")
-    ap.add_argument("--out", default=str(HERE / "results" / "large"),
-                    help="output path without extension (default bench/results/large)")
-    args = ap.parse_args(argv)
-    if args.worker:
-        print(json.dumps(worker(json.loads(args.worker)), default=float))
-        return 0
-    if args.repeats < 1:
-        ap.error("--repeats must be >= 1")
-    sys.path.insert(0, str(ROOT))
-    from bench.environment import describe, pin_threads
+    return ap
 
-    pin_threads(1)
-    env = describe(["python", "bench/study_large.py", *(argv if argv is not None
-                                                         else sys.argv[1:])])
+
+def _plan(ap: argparse.ArgumentParser, args: argparse.Namespace) -> list[tuple[str, int]]:
+    if args.quick:  # every code path in seconds: two tiny problems, three peers
+        args.problems = args.problems or "steering,dmpc"
+        args.sizes = args.sizes or "6"
+        args.peers = "ipopt,sqpkit,slsqp" if args.peers == ",".join(PEERS) else args.peers
+        args.timeout = min(args.timeout, 60.0)
+        args.rounds = 1
     scale = SCALES[args.scale]
     names = args.problems.split(",") if args.problems else list(scale)
     unknown = [n for n in names if n not in SCALES["small"]]
@@ -535,9 +534,14 @@ def main(argv: Optional[list[str]] = None) -> int:
     bad = [p for p in args.peers if p not in PEERS]
     if bad:
         ap.error(f"unknown peers {bad}; choose from {list(PEERS)}")
-    plan = [(name, size) for name in names
-            for size in ([int(s) for s in args.sizes.split(",")] if args.sizes else scale[name])]
-    # reference solves (tight IPOPT) once per instance
+    return [(name, size) for name in names
+            for size in ([int(x) for x in args.sizes.split(",")] if args.sizes
+                         else scale[name])]
+
+
+def _references(plan: list[tuple[str, int]], args: argparse.Namespace
+                ) -> dict[tuple[str, int], dict[str, Any]]:
+    """The report's value per instance (where it has one) and a tight IPOPT solve."""
     from sqpkit.testing import cops
 
     refs: dict[tuple[str, int], dict[str, Any]] = {}
@@ -551,43 +555,87 @@ def main(argv: Optional[list[str]] = None) -> int:
         refs[(name, size)] = {"value": rep[0] if rep else ip, "report": rep is not None,
                               "ipopt": ip, "ipopt_status": r.get("status"), "n": n_inst}
         print(f"ref {name} {size}: n={r.get('n')} ipopt={ip} ({r.get('status')})", flush=True)
+    return refs
+
+
+def _runner(refs: dict[tuple[str, int], dict[str, Any]], args: argparse.Namespace,
+            runs: list[dict[str, Any]]) -> Any:
+    """One run of a spec, or the reason it is skipped (recorded once), appended to ``runs``."""
+    done: dict[tuple[str, int, str], list[dict[str, Any]]] = {}
+
+    def run(spec: dict[str, Any]) -> dict[str, Any]:
+        name, size, peer = spec["name"], spec["size"], spec["peer"]
+        prev = done.setdefault((name, size, peer), [])
+        n = refs[(name, size)].get("n") or 0
+        why = _applies(peer, name, n, args)
+        if why is None and prev and not prev[0].get("success"):
+            return {**spec, "n": n, "repeat": "not repeated (failed)"}
+        if why is None:
+            slow = [r for r in runs if (r["name"], r["peer"]) == (name, peer)
+                    and r["size"] < size and (str(r.get("status", "")).startswith("TIMEOUT")
+                                              or (r.get("time") or 0) > args.timeout / 4)]
+            if slow:
+                why = f"slow at size {slow[0]['size']}"
+        if why is not None:
+            rec = {**spec, "n": n, "skipped": why}
+            if prev:
+                return {**rec, "repeat": "skipped"}
+        else:
+            rec = _run(spec, args.timeout)
+        prev.append(rec)
+        runs.append(rec)
+        return rec
+
+    return run
+
+
+def _show(r: dict[str, Any]) -> str:
+    if r.get("repeat"):
+        return str(r["repeat"])
+    if r.get("skipped"):
+        return f"skipped: {r['skipped']}"
+    t = r.get("time")
+    return f"{r.get('status')} t={'' if t is None else f'{t:.3g}'} f={r.get('fun')}"
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    """Run the study (see the module docstring); returns the exit status."""
+    ap = build_parser()
+    args = ap.parse_args(list(argv) if argv is not None else None)
+    study.check_rounds(ap, args)
+    plan = _plan(ap, args)
+    clock = study.Clock()
+    refs = _references(plan, args)
     runs: list[dict[str, Any]] = []
-    for rnd in range(args.repeats):
-        for name, size in plan:
-            n = refs[(name, size)].get("n") or 0
-            for peer in args.peers:
-                spec = {"name": name, "size": size, "peer": peer,
-                        "max_iter": args.sqpkit_max_iter if peer == "sqpkit" else args.max_iter,
-                        "max_time": max(1.0, args.timeout - 10)}
-                why = _applies(peer, name, n, args)
-                if why is not None:
-                    if rnd == 0:
-                        runs.append({**spec, "n": n, "skipped": why})
-                    continue
-                prev = [r for r in runs if (r["name"], r["size"], r["peer"]) == (name, size, peer)]
-                if prev and not prev[0].get("success"):
-                    continue  # do not repeat a failure (crash, time-out, iteration limit)
-                slow = [r for r in runs if (r["name"], r["peer"]) == (name, peer)
-                        and r["size"] < size and (str(r.get("status", "")).startswith("TIMEOUT")
-                                                  or (r.get("time") or 0) > args.timeout / 4)]
-                if slow:
-                    if rnd == 0:
-                        runs.append({**spec, "n": n, "skipped": f"slow at size {slow[0]['size']}"})
-                    continue
-                r = _run(spec, args.timeout)
-                runs.append(r)
-                print(f"[{rnd + 1}/{args.repeats}] {name} {size} {peer}: {r.get('status')} "
-                      f"t={r.get('time')} f={r.get('fun')}", flush=True)
+    configs = []
+    for name, size in plan:
+        for peer in args.peers:
+            configs.append((f"{name} {size} {peer}", {
+                "name": name, "size": size, "peer": peer,
+                "max_iter": args.sqpkit_max_iter if peer == "sqpkit" else args.max_iter,
+                "max_time": max(1.0, args.timeout - 10)}))
+    study.interleaved(configs, args.rounds, _runner(refs, args, runs), _show)
+    clock.stop()
     out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.with_suffix(".json").write_text(json.dumps(
-        {"environment": env, "refs": {f"{k[0]}:{k[1]}": v for k, v in refs.items()},
-         "runs": runs}, indent=1, default=float))
-    out.with_suffix(".md").write_text(summarise(runs, refs, env, args))
+    lines = study.header("Large-scale study: COPS 3.0 and the dmpc local problem", "large",
+                         list(argv or []), clock, notes(args))
+    lines += summarise(runs, refs, args)
+    study.write(out, lines, {"refs": {f"{k[0]}:{k[1]}": v for k, v in refs.items()},
+                             "runs": runs})
     figure(runs, out.with_suffix(".png"), args.peers)
-    print(f"wrote {out.with_suffix('.md')}, .json, .png")
+    print(f"wrote {out}, {out.with_suffix('.json').name}, {out.with_suffix('.png').name}")
+    return 0
+
+
+def _worker_main(argv: Sequence[str]) -> int:
+    """``python -m bench.study_large --worker SPEC``: one run, its record as JSON on stdout."""
+    if len(argv) != 2 or argv[0] != "--worker":
+        print("usage: python -m bench study large [options] (--worker is internal)",
+              file=sys.stderr)
+        return 2
+    print(json.dumps(worker(json.loads(argv[1])), default=float))
     return 0
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(_worker_main(sys.argv[1:]))
