@@ -51,7 +51,8 @@ from . import study
 
 ROOT = study.REPO_ROOT
 
-PEERS = ("ipopt", "blocksqp", "fatrop", "trust-constr", "slsqp", "sqpkit")
+#: Peers; ``sqpkit-piqp`` is sqpkit on its sparse path with PIQP (structure reuse) as QP backend.
+PEERS = ("ipopt", "blocksqp", "fatrop", "trust-constr", "slsqp", "sqpkit", "sqpkit-piqp")
 
 #: Mesh sizes per problem and scale (``nh``, or ``nx = ny`` on the grids; ``dmpc`` is Np).
 SCALES: dict[str, dict[str, list[int]]] = {
@@ -250,7 +251,8 @@ def _scipy_solve(p: Any, method: str, max_iter: int) -> dict[str, Any]:
             "nfev": int(getattr(r, "nfev", 0) or 0), "nhev": getattr(r, "nhev", None)}
 
 
-def _sqpkit_solve(p: Any, max_iter: int, max_time: float) -> dict[str, Any]:
+def _sqpkit_solve(p: Any, max_iter: int, max_time: float,
+                  qp_solver: Optional[str] = None) -> dict[str, Any]:
     import warnings
 
     import numpy as np
@@ -258,7 +260,8 @@ def _sqpkit_solve(p: Any, max_iter: int, max_time: float) -> dict[str, Any]:
     import sqpkit
 
     problem = p.sqpkit_problem()
-    solver = sqpkit.SQP(hessian="exact", sparse=True, max_iter=max_iter, max_time=max_time)
+    solver = sqpkit.SQP(qp_solver=qp_solver, hessian="exact", sparse=True, max_iter=max_iter,
+                        max_time=max_time)
     _peak_reset()
     rss0 = _status_kb("VmRSS")
     t0 = time.perf_counter()
@@ -295,8 +298,9 @@ def worker(spec: dict[str, Any]) -> dict[str, Any]:
     elif peer in ("trust-constr", "slsqp"):
         out = _scipy_solve(p, "trust-constr" if peer == "trust-constr" else "SLSQP",
                            spec["max_iter"])
-    elif peer == "sqpkit":
-        out = _sqpkit_solve(p, spec["max_iter"], spec["max_time"])
+    elif peer in ("sqpkit", "sqpkit-piqp"):
+        out = _sqpkit_solve(p, spec["max_iter"], spec["max_time"],
+                            "piqp" if peer == "sqpkit-piqp" else None)
     else:
         raise ValueError(f"unknown peer {peer!r}; choose from {PEERS}")
     hwm = _status_kb("VmHWM")
@@ -331,6 +335,7 @@ def _run(spec: dict[str, Any], timeout: float) -> dict[str, Any]:
 def _applies(peer: str, name: str, n: int, args: argparse.Namespace) -> Optional[str]:
     """None if ``peer`` runs on this instance, else why not."""
     limits = {"slsqp": args.slsqp_max_n, "sqpkit": args.sqpkit_max_n,
+              "sqpkit-piqp": args.sqpkit_max_n,
               "trust-constr": args.trust_max_n, "blocksqp": args.blocksqp_max_n}
     if peer in limits and n > limits[peer]:
         return f"n > {limits[peer]}"
@@ -612,7 +617,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         for peer in args.peers:
             configs.append((f"{name} {size} {peer}", {
                 "name": name, "size": size, "peer": peer,
-                "max_iter": args.sqpkit_max_iter if peer == "sqpkit" else args.max_iter,
+                "max_iter": args.sqpkit_max_iter if peer.startswith("sqpkit") else args.max_iter,
                 "max_time": max(1.0, args.timeout - 10)}))
     study.interleaved(configs, args.rounds, _runner(refs, args, runs), _show)
     clock.stop()
