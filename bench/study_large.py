@@ -501,8 +501,76 @@ def figure(runs: list[dict[str, Any]], path: Path, peers: list[str]) -> None:
     plt.close(fig)
 
 
+def _closed_loop(spec: dict[str, Any]) -> dict[str, Any]:
+    """One closed loop of the default circle scenario (noise off) at horizon ``spec['Np']`` in
+    ``spec['form']``: the per robot-step time (solve and problem building) and its spread."""
+    import numpy as np
+
+    import dmpc
+
+    kw: dict[str, Any] = {"noise.enabled": False, "solver.formulation": spec["form"]}
+    if spec["form"] == "shooting":
+        kw.update({"solver.hessian": "exact", "solver.gradient": "analytic"})
+    cfg = dmpc.load_scenario("circle", duration=spec["duration"], horizon=spec["Np"], **kw)
+    t0 = time.perf_counter()
+    res = dmpc.run(cfg)
+    wall = time.perf_counter() - t0
+    step = (res.solve_time + res.build_time)[1:]  # (the first step has no warm start)
+    return {**spec, "median_ms": 1e3 * float(np.median(step)),
+            "p95_ms": 1e3 * float(np.percentile(step, 95)),
+            "nit": float(np.median(res.sqp_iterations)), "failures": int(res.metrics["failures"]),
+            "wall_s": wall}
+
+
+def closed_loop_main(args: argparse.Namespace, argv: Sequence[str]) -> int:
+    """``--closed-loop``: the per robot-step time against Np, multiple shooting beside the
+    condensed form, in interleaved rounds."""
+    nps = [int(x) for x in args.closed_loop.split(",")]
+    forms = ("shooting", "condensed")
+    duration = 0.5 if args.quick else args.duration
+    configs = [(f"{form} Np={Np}", {"form": form, "Np": Np, "duration": duration})
+               for Np in nps for form in forms]
+    clock = study.Clock()
+    runs = study.interleaved(configs, args.rounds, _closed_loop,
+                             lambda r: f"{r['median_ms']:.2f} ms, {r['nit']} it")
+    clock.stop()
+    lines = study.header("dmpc at long horizons: per robot-step time against Np", "large",
+                         list(argv), clock, [
+                             f"**Runs:** the default circle scenario (5 robots, noise off), "
+                             f"{duration:g} s ({int(round(duration / 0.1))} steps) per run, "
+                             "default solver settings of each formulation (condensed: DAQP, "
+                             "BFGS; shooting: sqpkit's sparse path, exact Hessian, "
+                             "`dmpc.shooting.SHOOTING_QP_ORDER`); time per robot-step = "
+                             "solve + problem building, first step (cold) excluded; medians "
+                             f"over {args.rounds} interleaved rounds."])
+    lines += ["| Np | form | median [ms] | p95 [ms] | SQP iterations | failures |",
+              "|---|---|---|---|---|---|"]
+    fits = {}
+    for form in forms:
+        pts = []
+        for Np in nps:
+            rr = runs[f"{form} Np={Np}"]
+            med = study.median(r["median_ms"] for r in rr)
+            pts.append((Np, med))
+            lines.append(f"| {Np} | {form} | {med:.2f} | "
+                         f"{study.median(r['p95_ms'] for r in rr):.2f} | "
+                         f"{study.median(r['nit'] for r in rr):g} | "
+                         f"{max(r['failures'] for r in rr)} |")
+        fits[form] = _fit(pts)
+    lines += ["", "Fitted log-log slope of the median per robot-step time in Np: "
+              + ", ".join(f"{f} {'' if v is None else f'{v:.2f}'}" for f, v in fits.items())
+              + "."]
+    study.write(args.out, lines, runs)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = study.parser("large", __doc__, rounds=3)
+    ap.add_argument("--closed-loop", metavar="NPS", default=None,
+                    help="instead of the COPS set: the dmpc closed loop at these horizons "
+                    "(comma-separated, e.g. 10,25,50,100,200), shooting beside condensed")
+    ap.add_argument("--duration", type=float, default=3.0,
+                    help="closed-loop length [s] per run with --closed-loop (default 3)")
     ap.add_argument("--scale", choices=sorted(SCALES), default="small",
                     help="preset mesh sizes per problem (default small)")
     ap.add_argument("--problems", default=None,
@@ -608,6 +676,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ap = build_parser()
     args = ap.parse_args(list(argv) if argv is not None else None)
     study.check_rounds(ap, args)
+    if args.closed_loop:
+        return closed_loop_main(args, list(argv or []))
     plan = _plan(ap, args)
     clock = study.Clock()
     refs = _references(plan, args)
