@@ -169,3 +169,42 @@ def test_scenario_option_selects_the_formulation():
         cfg.replace(**{"solver.formulation": "shooting", "solver.hessian": "bfgs"})
     with pytest.raises(ConfigError, match="solver.formulation"):
         cfg.replace(**{"solver.formulation": "multiple"})
+
+
+def test_patterns_built_once_per_horizon_and_matrices_equal_a_coo_build(monkeypatch):
+    from dmpc import shooting
+
+    built = []
+    real = shooting.ShootingPatterns.__init__
+
+    def counting(self, Np):
+        built.append(Np)
+        real(self, Np)
+
+    monkeypatch.setattr(shooting.ShootingPatterns, "__init__", counting)
+    lp = _obstacle_problem("constraint")
+    solver = ShootingLocalSolver(tol=1e-8, max_iter=200)
+    first = solver.solve(lp)
+    second = solver.solve(lp, warm_start=first)
+    assert first.success and second.success and built == [lp.horizon]  # not one per solve
+    assert solver.patterns(lp.horizon) is solver.patterns(lp.horizon)
+    from sqpkit.qp.registry import sparse_backends
+
+    assert set(first.qp_solvers) <= set(sparse_backends())  # the sparse path
+    # the precomputed layouts give the matrices a plain COO build gives
+    sh = shooting_problem(lp, solver.patterns(lp.horizon))
+    z = _point(sh, 3)
+    J = sh.dynamics_jac(z)
+    assert sp.isspmatrix_csr(J) and J.has_sorted_indices
+    np.testing.assert_allclose(J.toarray(), approx_derivative(sh.dynamics, z, method="3-point"),
+                               atol=1e-7)
+    v = np.random.default_rng(4).standard_normal(sh.m_dyn)
+    Hd = sh.dynamics_hess(z, v)
+    assert sp.isspmatrix_csc(Hd)
+    np.testing.assert_allclose(Hd.toarray(), approx_derivative(
+        lambda y: sh.dynamics_jac(y).T @ v, z, method="3-point"), atol=1e-6)
+    H = sh.hess(z)
+    np.testing.assert_allclose(H.toarray(), approx_derivative(sh.grad, z, method="3-point"),
+                               rtol=1e-5, atol=1e-6)
+    with pytest.raises(ValueError, match="must not repeat"):
+        shooting._Layout(np.array([0, 0]), np.array([1, 1]), (2, 2), "csr")
