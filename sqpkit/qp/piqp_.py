@@ -58,6 +58,7 @@ class PiqpBackend(QpsolversBackend):
         super().__init__("piqp", options)
         self._solver: Any = None
         self._key: tuple | None = None
+        self._split_cache: tuple | None = None
         self.n_setup = 0
         self.n_update = 0
 
@@ -75,14 +76,13 @@ class PiqpBackend(QpsolversBackend):
     def _data(self, qp: QPData) -> tuple[dict[str, Any], tuple, np.ndarray]:
         """PIQP's arguments, the structure key, and the equality rows."""
         n, m = qp.n, qp.m
-        P = sp.csc_matrix(qp.P)
+        P = qp.P if sp.isspmatrix_csc(qp.P) else sp.csc_matrix(qp.P)
         l, u = qp.l, qp.u  # noqa: E741 (the QP's l <= C x <= u)
         eq = l == u
-        C = sp.csr_matrix(qp.C) if m else sp.csr_matrix((0, n))
-        A = sp.csc_matrix(C[eq]) if eq.any() else sp.csc_matrix((0, n))
-        G = sp.csc_matrix(C[~eq]) if (~eq).any() else sp.csc_matrix((0, n))
-        for M in (P, A, G):
-            M.sort_indices()
+        C = qp.C if sp.isspmatrix_csr(qp.C) else sp.csr_matrix(qp.C if m else (0, n))
+        A, G = self._split(C, eq)
+        if not P.has_sorted_indices:
+            P = P.sorted_indices()
         args = {"P": P, "c": qp.q, "A": A, "b": l[eq].copy(), "G": G,
                 "h_l": l[~eq].copy(), "h_u": u[~eq].copy(),
                 "x_l": qp.lb.copy(), "x_u": qp.ub.copy()}
@@ -90,6 +90,28 @@ class PiqpBackend(QpsolversBackend):
                np.isfinite(args["h_l"]).tobytes(), np.isfinite(args["h_u"]).tobytes(),
                np.isfinite(args["x_l"]).tobytes(), np.isfinite(args["x_u"]).tobytes())
         return args, key, eq
+
+    def _split(self, C: sp.csr_matrix, eq: np.ndarray) -> tuple[sp.csc_matrix, sp.csc_matrix]:
+        """The equality rows ``A`` and the others ``G`` of ``C`` (CSC, sorted); the split of a
+        pattern seen last time is a gather of ``C.data`` (no sparse slicing)."""
+        if not C.has_sorted_indices:
+            C = C.sorted_indices()
+        cached = self._split_cache
+        if cached is not None and cached[0] == C.shape and np.array_equal(cached[1], eq) \
+                and np.array_equal(cached[2], C.indptr) and np.array_equal(cached[3], C.indices):
+            return tuple(sp.csc_matrix((C.data[perm], idx, ptr), shape=shape)  # type: ignore
+                         for perm, idx, ptr, shape in cached[4])
+        tagged = sp.csr_matrix((np.arange(1, C.nnz + 1, dtype=float), C.indices, C.indptr),
+                               shape=C.shape)
+        parts, out = [], []
+        for rows in (eq, ~eq):
+            T = sp.csc_matrix(tagged[rows]) if rows.any() else sp.csc_matrix((0, C.shape[1]))
+            T.sort_indices()
+            perm = T.data.astype(np.int64) - 1
+            parts.append((perm, T.indices.copy(), T.indptr.copy(), T.shape))
+            out.append(sp.csc_matrix((C.data[perm], T.indices, T.indptr), shape=T.shape))
+        self._split_cache = (C.shape, eq.copy(), C.indptr.copy(), C.indices.copy(), parts)
+        return out[0], out[1]
 
     def _fresh(self) -> Any:
         import piqp
