@@ -66,6 +66,10 @@ SCALES: dict[str, dict[str, list[int]]] = {
               "catmix": [25, 50, 100, 200], "torsion": [10, 20, 30, 50],
               "bearing": [10, 20, 30, 50], "minsurf": [10, 20, 30, 50],
               "dmpc": [10, 25, 50, 100, 200], "dmpc-condensed": [10, 25, 50, 100, 200]},
+    # the committed run (bench/results/large.md): each problem across n ~ 10^3, in one hour
+    "report": {"chain": [100, 400, 1600], "robot": [50, 200], "steering": [50, 200, 800],
+               "rocket": [50, 400], "glider": [50, 100], "catmix": [25, 100],
+               "torsion": [20, 50, 100], "bearing": [20, 50, 100], "minsurf": [20, 50]},
     "medium": {"chain": [200, 800, 3200], "robot": [200, 800, 2000],
                "steering": [200, 800, 3200], "rocket": [400, 1600, 3200],
                "glider": [100, 400, 800],
