@@ -533,7 +533,8 @@ def closed_loop_main(args: argparse.Namespace, argv: Sequence[str]) -> int:
     forms = ("shooting", "condensed")
     duration = 0.5 if args.quick else args.duration
     configs = [(f"{form} Np={Np}", {"form": form, "Np": Np, "duration": duration})
-               for Np in nps for form in forms]
+               for Np in nps for form in forms
+               if form == "shooting" or Np <= args.condensed_max_np]
     clock = study.Clock()
     runs = study.interleaved(configs, args.rounds, _closed_loop,
                              lambda r: f"{r['median_ms']:.2f} ms, {r['nit']} it")
@@ -553,7 +554,11 @@ def closed_loop_main(args: argparse.Namespace, argv: Sequence[str]) -> int:
     for form in forms:
         pts = []
         for Np in nps:
-            rr = runs[f"{form} Np={Np}"]
+            rr = runs.get(f"{form} Np={Np}")
+            if rr is None:
+                lines.append(f"| {Np} | {form} | not run (Np > --condensed-max-np "
+                             f"{args.condensed_max_np}) | | | |")
+                continue
             med = study.median(r["median_ms"] for r in rr)
             pts.append((Np, med))
             lines.append(f"| {Np} | {form} | {med:.2f} | "
@@ -573,6 +578,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--closed-loop", metavar="NPS", default=None,
                     help="instead of the COPS set: the dmpc closed loop at these horizons "
                     "(comma-separated, e.g. 10,25,50,100,200), shooting beside condensed")
+    ap.add_argument("--condensed-max-np", type=int, default=100, metavar="NP",
+                    help="largest horizon of the condensed form with --closed-loop (default "
+                    "100: at Np = 200 a condensed robot-step takes seconds)")
     ap.add_argument("--duration", type=float, default=3.0,
                     help="closed-loop length [s] per run with --closed-loop (default 3)")
     ap.add_argument("--scale", choices=sorted(SCALES), default="small",
