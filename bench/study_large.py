@@ -364,10 +364,13 @@ def _rel_err(fun: Optional[float], ref: Optional[float]) -> Optional[float]:
     return abs(fun - ref) / max(abs(ref), 1e-12)
 
 
-def notes(args: argparse.Namespace) -> list[str]:
-    """The settings of a run, for the result file's header."""
+def notes(args: argparse.Namespace, done: Optional[int] = None) -> list[str]:
+    """The settings of a run, for the result file's header (``done``: rounds completed)."""
+    done = args.rounds if done is None else done
     return [
-        f"**Rounds:** medians over {args.rounds} interleaved rounds (a failed run is not "
+        f"**Rounds:** medians over {done} interleaved round(s)"
+        + (f" (of {args.rounds} asked; the file is rewritten after each)"
+           if done < args.rounds else "") + " (a failed run is not "
         "repeated), each run a fresh process; time-out "
         f"{args.timeout:.0f} s a run (larger sizes skipped for a peer after a time-out or a "
         "solve over a quarter of it).",
@@ -701,15 +704,18 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                 "name": name, "size": size, "peer": peer,
                 "max_iter": args.sqpkit_max_iter if peer.startswith("sqpkit") else args.max_iter,
                 "max_time": max(1.0, args.timeout - 10)}))
-    study.interleaved(configs, args.rounds, _runner(refs, args, runs), _show)
-    clock.stop()
+    run = _runner(refs, args, runs)
     out = Path(args.out)
-    lines = study.header("Large-scale study: COPS 3.0 and the dmpc local problem", "large",
-                         list(argv or []), clock, notes(args))
-    lines += summarise(runs, refs, args)
-    study.write(out, lines, {"refs": {f"{k[0]}:{k[1]}": v for k, v in refs.items()},
-                             "runs": runs})
-    figure(runs, out.with_suffix(".png"), args.peers)
+    for rnd in range(args.rounds):  # (written after every round: an interrupted run keeps its)
+        print(f"round {rnd + 1}/{args.rounds}", flush=True)
+        study.interleaved(configs, 1, run, _show)
+        clock.stop()
+        lines = study.header("Large-scale study: COPS 3.0 and the dmpc local problem", "large",
+                             list(argv or []), clock, notes(args, rnd + 1))
+        lines += summarise(runs, refs, args)
+        study.write(out, lines, {"refs": {f"{k[0]}:{k[1]}": v for k, v in refs.items()},
+                                 "runs": runs, "rounds_done": rnd + 1})
+        figure(runs, out.with_suffix(".png"), args.peers)
     print(f"wrote {out}, {out.with_suffix('.json').name}, {out.with_suffix('.png').name}")
     return 0
 
