@@ -51,6 +51,7 @@ STUDIES: dict[str, str] = {
     "backends": "bench.study_backends",
     "comms": "bench.study_comms",
     "quadratics": "bench.study_quadratics",
+    "large": "bench.study_large",
 }
 
 #: Where the studies write their results by default.
