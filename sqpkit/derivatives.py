@@ -192,6 +192,7 @@ class Evaluator:
         self._c: np.ndarray = np.zeros(0)
         self._Jx: bytes | None = None
         self._J: np.ndarray = np.zeros((0, self.n))
+        self._J_empty: sp.csr_matrix | None = None
         # probe the blocks' sizes at x0
         sizes: list[int] = []
         los: list[np.ndarray] = []
@@ -441,8 +442,10 @@ class Evaluator:
                 else:  # no pattern: one evaluation per column (dense work, sparse storage)
                     parts.append(sp.csr_matrix(fd_jacobian(cvec, x, c[sl], b.jac, self.lb,
                                                            self.ub, self.rel_step)))
-        if not parts:
-            return sp.csr_matrix((0, self.n))
+        if not parts:  # (no rows: one empty matrix per solve, never modified)
+            if self._J_empty is None:
+                self._J_empty = sp.csr_matrix((0, self.n))
+            return self._J_empty
         return sp.vstack(parts, format="csr")
 
     # -- Hessian of the Lagrangian -----------------------------------------------------------
