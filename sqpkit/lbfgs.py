@@ -202,7 +202,9 @@ class LBFGS(_Restarts, HessianStrategy):
         """The current matrix."""
         if self._B is None:
             k2 = 2 * self.k
-            self._B = CompactBFGS(self.delta, self._Z[:k2], self._G[:k2, :k2])
+            # (copies: _append shifts the buffers in place, and a matrix handed out, e.g. a
+            # Step's B, must stay the one it was)
+            self._B = CompactBFGS(self.delta, self._Z[:k2].copy(), self._G[:k2, :k2].copy())
         return self._B
 
     def matrix(self, ev: Evaluator, it: Iterate, lam: np.ndarray) -> Any:
@@ -264,19 +266,20 @@ LBFGS_AUTO_MIN_N = 100
 
 
 def limited_memory_strategy(spec: Any, opt: SQPOptions, problem: Problem,
-                            warm_B: Any = None) -> LBFGS | None:
+                            warm_B: Any = None, qp_explicit: bool = False) -> LBFGS | None:
     """The :class:`LBFGS` strategy of a solve, or None for the others: an :class:`LBFGS`
     instance, or ``hessian='bfgs'`` under option ``limited_memory`` (True; or 'auto' with
     ``n >= LBFGS_AUTO_MIN_N`` unless ``sparse=True`` was asked for, which keeps its
     partitioned BFGS, or the warm start carries an n x n matrix ``warm_B``, which keeps the
-    dense BFGS it came from) on a problem without constraint rows."""
+    dense BFGS it came from, or a ``qp_solver`` was chosen (``qp_explicit``), whose QPs the
+    user asked for) on a problem without constraint rows."""
     import copy
 
     if isinstance(spec, LBFGS):
         chosen: LBFGS | None = copy.deepcopy(spec)
     elif spec in ("bfgs", None) and (opt.limited_memory is True or (
             opt.limited_memory == "auto" and opt.sparse is not True and warm_B is None
-            and problem.n >= LBFGS_AUTO_MIN_N and not problem.blocks)):
+            and not qp_explicit and problem.n >= LBFGS_AUTO_MIN_N and not problem.blocks)):
         chosen = LBFGS(opt.lbfgs_memory)
     else:
         return None

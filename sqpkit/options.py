@@ -101,7 +101,8 @@ class SQPOptions:
         constraints are bounds. ``'auto'`` (default) takes it with ``hessian='bfgs'`` when the
         problem has no constraint rows and ``n >= LBFGS_AUTO_MIN_N`` (100, see
         :mod:`sqpkit.lbfgs`), unless ``sparse=True`` (which keeps its partitioned BFGS) or
-        the warm start carries a matrix ``B`` (which keeps the dense BFGS it came from); True
+        the warm start carries an n x n matrix ``B`` (which keeps the dense BFGS it came
+        from) or a ``qp_solver`` is chosen (whose QPs were asked for); True
         always with ``hessian='bfgs'`` (an error with constraint rows); False never.
     lbfgs_memory : int
         Pairs the limited-memory BFGS keeps (default 10, :data:`sqpkit.lbfgs.LBFGS_MEMORY`).
@@ -153,10 +154,10 @@ class SQPOptions:
             v = getattr(self, name)
             if v is not None and not (_is_real(v) and v > 0):
                 raise InvalidOptionError(f"option {name}={v!r} must be > 0 or None.")
-        if self.sparse not in (True, False, "auto"):
+        if not (isinstance(self.sparse, bool) or _is_auto(self.sparse)):
             raise InvalidOptionError(f"option sparse={self.sparse!r} must be True, False or "
                                      "'auto'.")
-        if self.limited_memory not in (True, False, "auto"):
+        if not (isinstance(self.limited_memory, bool) or _is_auto(self.limited_memory)):
             raise InvalidOptionError(f"option limited_memory={self.limited_memory!r} must be "
                                      "True, False or 'auto'.")
         if self.qp_options is not None and not isinstance(self.qp_options, dict):
@@ -184,3 +185,8 @@ class SQPOptions:
             raise InvalidOptionError(
                 f"unknown option {name!r}.{hint} Valid options are: {', '.join(valid)}.")
         return cls(**options)
+
+
+def _is_auto(v: object) -> bool:
+    """Whether an option value is the string 'auto' (not an array that compares equal)."""
+    return isinstance(v, str) and v == "auto"

@@ -229,3 +229,39 @@ def test_no_n_by_n_array_on_the_limited_memory_path():
     assert r.status is sqpkit.Status.SUCCESS
     np.testing.assert_allclose(r.x, xstar, atol=1e-4)
     assert peak < 120 * 8 * n  # ~120 vectors of n floats (20 of them the L-BFGS pairs)
+
+
+# ---------------------------------------------------------------------- review regressions
+def test_a_matrix_handed_out_stays_the_same_after_later_updates():
+    n = 6
+    S, Y = _pairs(n, 5, seed=3)
+    lm = _strategy(S[:2], Y[:2], memory=2)
+    B1 = lm.compact()
+    v = np.arange(n, dtype=float) + 1.0
+    before = B1 @ v
+    assert lm.update(S[2], Y[2]) == "updated"  # memory full: the buffers shift
+    np.testing.assert_array_equal(B1 @ v, before)
+    assert not np.allclose(lm.compact() @ v, before)
+
+
+def test_a_warm_start_matrix_of_another_size_keeps_the_limited_memory_path():
+    f, g, _, _ = _quadratic(400, bounded=False)
+    small = sqpkit.minimize(lambda x: float(x @ x), np.ones(10), jac=lambda x: 2 * x)
+    assert small.state.B is not None and small.state.B.shape == (10, 10)
+    problem = sqpkit.Problem(f, n=400, jac=g)
+    r = sqpkit.SQP().solve(problem, np.zeros(400), warm_start=small.state)
+    assert r.success and set(r.qp_solvers) == {"lbfgs-box"}
+
+
+def test_an_explicit_qp_solver_keeps_the_qp_path():
+    f, g, bounds, _ = _quadratic(150, bounded=True)
+    r = sqpkit.minimize(f, np.zeros(150), jac=g, bounds=bounds, qp_solver="osqp")
+    assert set(r.qp_solvers) <= {"osqp", "daqp", "piqp", "quadprog", "clarabel", "proxqp"}
+    assert "lbfgs-box" not in r.qp_solvers
+
+
+@pytest.mark.parametrize("name", ["limited_memory", "sparse"])
+@pytest.mark.parametrize("value", [1, np.True_, "yes"])
+def test_path_options_take_exactly_true_false_or_auto(name, value):
+    with pytest.raises(InvalidOptionError, match=name):
+        SQPOptions.from_dict({name: value})

@@ -98,3 +98,16 @@ def test_sparse_subproblem_solver_reuses_structure_across_sqp_iterations():
     be = solver._subproblem_solver(sparse=True).primary
     assert isinstance(be, PiqpBackend) and be.n_update > 0
     assert isinstance(QPSubproblemSolver("piqp", sparse=True).primary, PiqpBackend)
+
+
+def test_a_setup_piqp_refused_is_never_reused():
+    """A setting PIQP's sparse solver does not take leaves it un-set-up (PIQP prints a message
+    and does not raise): the next QP of the same structure is a fresh setup, not an update of
+    a solver that was never set up."""
+    import piqp
+
+    qp = _sparse(_qp()[0])
+    be = PiqpBackend({"kkt_solver": piqp.KKTSolver.dense_cholesky})
+    assert not be.solve(qp).found
+    assert not be.solve(qp).found
+    assert (be.n_setup, be.n_update) == (2, 0)

@@ -141,6 +141,9 @@ class PiqpBackend(QpsolversBackend):
         status = self._solver.solve()
         dt = time.perf_counter() - t0
         if status != piqp.PIQP_SOLVED:
+            # (a setup PIQP refused, e.g. a setting its sparse solver does not take, leaves the
+            # solver un-set-up: never reuse it; the next QP sets up afresh)
+            self._solver, self._key = None, None
             return QPAnswer(False, backend=self.name, solve_time=dt,
                             extras={"status": str(status)})
         res = self._solver.result
