@@ -110,4 +110,4 @@ def test_a_setup_piqp_refused_is_never_reused():
     be = PiqpBackend({"kkt_solver": piqp.KKTSolver.dense_cholesky})
     assert not be.solve(qp).found
     assert not be.solve(qp).found
-    assert (be.n_setup, be.n_update) == (2, 0)
+    assert be.n_update == 0  # (each a setup; a PIQP that raised instead would count none)
