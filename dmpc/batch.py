@@ -41,6 +41,8 @@ from dataclasses import dataclass
 from typing import Any, Optional, Sequence
 
 import numpy as np
+import sqpkit
+from sqpkit.qp import QPAnswer, QPData
 
 from .errors import ConfigError
 from .problem import LocalProblem
@@ -86,13 +88,7 @@ def check_batch_options(solver: Any, exchange: str) -> None:
 
 
 # ---------------------------------------------------------------------------- the Hessian
-def _strategy_base() -> type:
-    import sqpkit
-
-    return sqpkit.HessianStrategy
-
-
-class BlockQuasiNewton(_strategy_base()):  # type: ignore[misc]
+class BlockQuasiNewton(sqpkit.HessianStrategy):
     """Block-diagonal quasi-Newton Hessian (dense), one ``sqpkit.BFGS`` (or ``sqpkit.SR1``)
     matrix per block of consecutive variables (a robot's), for sqpkit's dense path.
 
@@ -129,8 +125,6 @@ class BlockQuasiNewton(_strategy_base()):  # type: ignore[misc]
         self.blocks: list[Any] = []
 
     def _new_block(self) -> Any:
-        import sqpkit
-
         return sqpkit.BFGS() if self.kind == "bfgs" else sqpkit.SR1()
 
     def initialize(self, n: int, B0: Optional[np.ndarray] = None) -> None:
@@ -156,7 +150,7 @@ class BlockQuasiNewton(_strategy_base()):  # type: ignore[misc]
     def update_from(self, old: Any, new: Any, lam: np.ndarray) -> None:
         # the change of the Lagrangian gradient at the new multipliers (block-diagonal J: each
         # block's part is its robot's own)
-        y = new.g - old.g - (new.J - old.J).T @ lam if lam.size else new.g - old.g
+        y = self.lagrangian_change(old, new, lam)
         s = new.x - old.x
         for sl, blk in zip(self.slices, self.blocks):
             blk.update(s[sl], y[sl])
@@ -181,13 +175,7 @@ class BlockQuasiNewton(_strategy_base()):  # type: ignore[misc]
 
 
 # ---------------------------------------------------------------------------- the QP
-def _backend_base() -> type:
-    import sqpkit
-
-    return sqpkit.QPBackend
-
-
-class BlockQP(_backend_base()):  # type: ignore[misc]
+class BlockQP(sqpkit.QPBackend):
     """A QP backend that solves a block-separable QP block by block with another backend.
 
     The batch's QP subproblem is separable: its Hessian and its constraint Jacobian are block
@@ -205,8 +193,6 @@ class BlockQP(_backend_base()):  # type: ignore[misc]
     """
 
     def __init__(self, inner: Optional[str] = None):
-        import sqpkit
-
         super().__init__()
         self.inner = sqpkit.qp.make_backend(sqpkit.DEFAULT_BACKEND if inner is None else inner)
         self.name = self.inner.name
@@ -227,8 +213,6 @@ class BlockQP(_backend_base()):  # type: ignore[misc]
         self.inner.set_time_limit(seconds)
 
     def solve(self, qp: Any, x0: Any = None, lam0: Any = None, z0: Any = None) -> Any:
-        from sqpkit.qp import QPAnswer, QPData
-
         n, m = qp.n, qp.m
         if n != self.n or m != self.m or not self.slices:
             self.whole += 1
@@ -416,7 +400,6 @@ class BatchProblem:
     """
 
     def __init__(self, lps: Sequence[LocalProblem], stacked: bool = True):
-        import sqpkit
         from scipy.optimize import Bounds
 
         self.lps = list(lps)
@@ -457,8 +440,9 @@ class BatchProblem:
         """Stacked collision rows, shape (m,) (``>= 0`` feasible)."""
         if self.stacked is not None:
             return self.stacked.cons(x)
-        return np.concatenate([lp.collision.fun(x[self.slices[i]])  # type: ignore[union-attr]
-                               for i, lp in self._with_rows])
+        parts = [lp.collision.fun(x[self.slices[i]])  # type: ignore[union-attr]  # (has rows)
+                 for i, lp in self._with_rows]
+        return np.concatenate(parts)
 
     def cons_jac(self, x: np.ndarray) -> np.ndarray:
         """Block-diagonal Jacobian of the stacked rows, shape (m, n)."""
@@ -467,15 +451,15 @@ class BatchProblem:
         J = np.zeros((self.m, self.n))
         for i, lp in self._with_rows:
             sl = self.slices[i]
-            J[self.row_slices[i], sl] = lp.collision.jac(x[sl])  # type: ignore[union-attr]
+            coll = lp.collision
+            assert coll is not None  # (_with_rows: the robots with rows)
+            J[self.row_slices[i], sl] = coll.jac(x[sl])
         return J
 
     def robot_kkts(self, x: np.ndarray, lam: np.ndarray, z: np.ndarray) -> list:
         """Every robot's own KKT residuals (``sqpkit.KKTMeasure``) at the stacked point ``x``
         with the stacked multipliers ``lam`` (rows) and ``z`` (bounds): the functions are
         evaluated once for all robots and each robot's part tested on its own."""
-        import sqpkit
-
         g = self.jac(x)
         c = self.cons(x) if self.m else np.zeros(0)
         J = self.cons_jac(x) if self.m else np.zeros((0, self.n))
@@ -490,8 +474,6 @@ class BatchProblem:
     def robot_kkt(self, i: int, x: np.ndarray, lam: np.ndarray, z: np.ndarray) -> Any:
         """Robot ``i``'s own KKT residuals (``sqpkit.KKTMeasure``) at its part ``x`` of a
         solution, with its multipliers ``lam`` (its rows) and ``z`` (its bounds)."""
-        import sqpkit
-
         lp = self.lps[i]
         g = lp.cost.jac(x)
         if lp.collision is not None:
@@ -537,8 +519,6 @@ class BatchSolver:
     """
 
     def __init__(self, cfg: Any, sizes: Sequence[int]):
-        import sqpkit
-
         s = cfg.solver
         self.cfg = cfg
         self.sizes = tuple(sizes)
@@ -560,8 +540,6 @@ class BatchSolver:
         a ``state``, or None): its quasi-Newton block (without one, the Gauss-Newton matrix at
         its initial guess, or the identity start with ``quasi_newton_init = 'identity'``),
         multipliers where their size fits its rows (else zeros), bound multipliers and step."""
-        import sqpkit
-
         n = sum(lp.n for lp in lps)
         B = np.zeros((n, n))
         lam, z, d = [], [], []
@@ -617,8 +595,6 @@ class BatchSolver:
 
     def _split(self, bp: BatchProblem, res: Any) -> list[Optional[RobotPart]]:
         """Each robot's part of ``res``, tested on its own (None: to be solved again)."""
-        import sqpkit
-
         lam_all = res.multipliers[0] if bp.m else np.zeros(0)
         B = res.state.B
         d = res.state.d

@@ -565,7 +565,7 @@ class _StepLog:
                                   "message": out.message[:300]})
         if self.preds is not None:
             self.preds[k, i] = out.prediction
-            self.plans[k, i] = out.plan  # type: ignore[index]
+            self.plans[k, i] = out.plan  # type: ignore[index]  # (set with preds)
 
 
 def _prediction_message(i: int, k: int, t: float, x: np.ndarray, traj: np.ndarray) -> Message:

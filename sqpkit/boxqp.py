@@ -40,8 +40,8 @@ BOX_ARMIJO = 1e-4
 BOX_BACKTRACK = 0.5
 #: ... at most this many trials per search (2^-40 ~ 1e-12 of the first trial).
 BOX_MAX_TRIALS = 40
-#: Most gradient-projection iterations (ours: each one fixes at least one more bound or ends;
-#: the measured quadratics take 2-6).
+#: Most gradient-projection iterations (ours: the measured quadratics take 2-6, random box QPs
+#: of condition up to 1e8 at most 7; a solve that reaches it is checked like any other).
 BOX_MAX_ITER = 50
 #: The QP is solved when its projected gradient ``||d - P(d - grad q(d))||_inf`` is below
 #: BOX_TOL times the projected gradient at ``d = 0`` (the SQP iterate's first-order measure):

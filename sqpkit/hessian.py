@@ -104,6 +104,12 @@ class HessianStrategy(abc.ABC):
         the new multipliers ``lam`` (quasi-Newton); nothing for an exact Hessian."""
         return None
 
+    @staticmethod
+    def lagrangian_change(old: Iterate, new: Iterate, lam: np.ndarray) -> np.ndarray:
+        """``y = grad L(new) - grad L(old)`` at the multipliers ``lam`` (sqpkit's convention,
+        ``grad L = g - J^T lam``), in one product: the ``y`` of a quasi-Newton update."""
+        return new.g - old.g - (new.J - old.J).T @ lam if lam.size else new.g - old.g
+
     def restart_after_failed_search(self, all_nonfinite: bool) -> bool:
         """The line search failed: restart and return True if a restart may help (once per
         failure streak); ``all_nonfinite`` says every trial point was non-finite."""
@@ -268,9 +274,7 @@ class HessianApproximation(_Restarts, HessianStrategy):
         return self.qp_matrix()
 
     def update_from(self, old: Iterate, new: Iterate, lam: np.ndarray) -> None:
-        # change of the Lagrangian gradient at the new multipliers (one product)
-        y = new.g - old.g - (new.J - old.J).T @ lam if lam.size else new.g - old.g
-        self.update(new.x - old.x, y)
+        self.update(new.x - old.x, self.lagrangian_change(old, new, lam))
 
     def warm_matrix(self) -> np.ndarray | None:
         return self.B.copy()
@@ -450,7 +454,7 @@ class BlockBFGS(_Restarts, HessianStrategy):
                              shape=(n, n))
 
     def update_from(self, old: Iterate, new: Iterate, lam: np.ndarray) -> None:
-        y = new.g - old.g - (new.J - old.J).T @ lam if lam.size else new.g - old.g
+        y = self.lagrangian_change(old, new, lam)
         s = new.x - old.x
         first = self._first
         self._first = False

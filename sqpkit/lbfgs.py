@@ -211,8 +211,7 @@ class LBFGS(_Restarts, HessianStrategy):
         return self.compact()
 
     def update_from(self, old: Iterate, new: Iterate, lam: np.ndarray) -> None:
-        y = new.g - old.g - (new.J - old.J).T @ lam if lam.size else new.g - old.g
-        self.update(new.x - old.x, y)
+        self.update(new.x - old.x, self.lagrangian_change(old, new, lam))
 
     def update(self, s: np.ndarray, y: np.ndarray) -> str:
         """Add the pair ``(s, y)``, Powell-damped against the current matrix; returns

@@ -62,7 +62,8 @@ class PiqpBackend(QpsolversBackend):
         self.n_setup = 0
         self.n_update = 0
 
-    def solve(self, qp, x0=None, lam0=None, z0=None) -> QPAnswer:  # type: ignore[override]
+    def solve(self, qp: QPData, x0: np.ndarray | None = None, lam0: np.ndarray | None = None,
+              z0: np.ndarray | None = None) -> QPAnswer:
         if not (sp.issparse(qp.P) or sp.issparse(qp.C)):
             return super().solve(qp, x0, lam0, z0)
         t0 = time.perf_counter()
@@ -99,8 +100,9 @@ class PiqpBackend(QpsolversBackend):
         cached = self._split_cache
         if cached is not None and cached[0] == C.shape and np.array_equal(cached[1], eq) \
                 and np.array_equal(cached[2], C.indptr) and np.array_equal(cached[3], C.indices):
-            return tuple(sp.csc_matrix((C.data[perm], idx, ptr), shape=shape)  # type: ignore
-                         for perm, idx, ptr, shape in cached[4])
+            A, G = (sp.csc_matrix((C.data[perm], idx, ptr), shape=shape)
+                    for perm, idx, ptr, shape in cached[4])
+            return A, G
         tagged = sp.csr_matrix((np.arange(1, C.nnz + 1, dtype=float), C.indices, C.indptr),
                                shape=C.shape)
         parts, out = [], []
