@@ -71,17 +71,18 @@ def _projected_gradient(d: np.ndarray, r: np.ndarray, lo: np.ndarray, up: np.nda
 
 def _projected_search(B: CompactBFGS, g: np.ndarray, lo: np.ndarray, up: np.ndarray,
                       d: np.ndarray, qd: float, r: np.ndarray, p: np.ndarray, t: float
-                      ) -> tuple[np.ndarray, float]:
+                      ) -> tuple[np.ndarray, float, np.ndarray]:
     """Backtracking along ``P(d + t p)`` on ``q`` (sufficient decrease BOX_ARMIJO); returns the
-    point and its ``q`` (``d`` itself when no trial decreases ``q``)."""
+    point, its ``q`` and its gradient ``g + B d`` (``d`` itself and ``r`` when no trial
+    decreases ``q``)."""
     for _ in range(BOX_MAX_TRIALS):
         dt = np.minimum(np.maximum(d + t * p, lo), up)
-        step = dt - d
-        q = float(g @ dt + 0.5 * (dt @ B.matvec(dt)))
-        if q <= qd + BOX_ARMIJO * float(r @ step) and q <= qd:
-            return dt, q
+        Bdt = B.matvec(dt)
+        q = float(g @ dt + 0.5 * (dt @ Bdt))
+        if q <= qd + BOX_ARMIJO * float(r @ (dt - d)) and q <= qd:
+            return dt, q, g + Bdt
         t *= BOX_BACKTRACK
-    return d, qd
+    return d, qd, r
 
 
 def solve_box_qp(B: CompactBFGS, g: np.ndarray, lo: np.ndarray, up: np.ndarray,
@@ -90,9 +91,11 @@ def solve_box_qp(B: CompactBFGS, g: np.ndarray, lo: np.ndarray, up: np.ndarray,
     module docstring."""
     n = g.size
     finite = np.isfinite(lo) | np.isfinite(up)
-    if not finite.any():  # unconstrained: the Newton step, O(kn)
-        d = -B.solve_free(np.ones(n, dtype=bool), g)
-        return BoxQPResult(d, np.zeros(n), 1, True, 0.0)
+    if not finite.any():  # unconstrained: the Newton step, O(kn), its residual measured
+        d = -B.solve(g)
+        res = float(_amax(np.abs(g + B.matvec(d)), initial=0.0))
+        return BoxQPResult(d, np.zeros(n), 1, res <= tol * float(_amax(np.abs(g), initial=0.0)),
+                           res)
     d = np.minimum(np.maximum(np.zeros(n), lo), up)
     r = g + B.matvec(d)
     qd = float(g @ d + 0.5 * (d @ (r - g)))
@@ -108,15 +111,13 @@ def solve_box_qp(B: CompactBFGS, g: np.ndarray, lo: np.ndarray, up: np.ndarray,
         Bpg = B.matvec(pg)
         curv = float(pg @ Bpg)
         t0 = float(pg @ pg) / curv if curv > 0.0 else 1.0
-        d, qd = _projected_search(B, g, lo, up, d, qd, r, -r, t0)
-        r = g + B.matvec(d)
+        d, qd, r = _projected_search(B, g, lo, up, d, qd, r, -r, t0)
         # subspace minimisation on the face of the Cauchy point (N&W eq. 16.74, exactly)
         free = (d > lo) & (d < up)
         if free.any():
             p = np.zeros(n)
             p[free] = -B.solve_free(free, r[free])
-            d, qd = _projected_search(B, g, lo, up, d, qd, r, p, 1.0)
-            r = g + B.matvec(d)
+            d, qd, r = _projected_search(B, g, lo, up, d, qd, r, p, 1.0)
         pg = _projected_gradient(d, r, lo, up)
         res = float(_amax(np.abs(pg), initial=0.0))
         if qd >= before:  # no decrease left at this precision

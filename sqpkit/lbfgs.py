@@ -24,6 +24,7 @@ import math
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from scipy.linalg import lapack
 
 from .exceptions import InvalidOptionError
 from .hessian import POWELL_DAMPING, TINY, HessianStrategy, _Restarts
@@ -66,7 +67,8 @@ class CompactBFGS:
         self.delta, self.Z, self.G = float(delta), Z, G
         self.k = k = Z.shape[0] // 2
         self.shape = (Z.shape[1], Z.shape[1])
-        self.E = np.tile([self.delta, 1.0], k)
+        self.E = E = np.ones(2 * k)
+        E[::2] = self.delta
         # M^{-1} of N&W eq. (7.24), interleaved: delta S S^T on (even, even), L (pair i > pair
         # j) on (even i, odd j) and its transpose, -D on the odd diagonal
         low, ss = _masks(k)
@@ -74,11 +76,18 @@ class CompactBFGS:
         odd = np.arange(1, 2 * k, 2)
         Minv[odd, odd] = -G.diagonal(1)[::2]
         self.Minv = Minv
-        #: ``E M E`` (so that ``B v = delta v - Z^T (E M E) Z v``)
-        self._EE = np.multiply.outer(self.E, self.E)
-        self._EME = np.linalg.inv(Minv) * self._EE if k else Minv
+        self._EE = np.multiply.outer(E, E)
+        #: ``E M E`` (so that ``B v = delta v - Z^T (E M E) Z v``), made when first used: the
+        #: unconstrained step needs only :meth:`solve_free`'s matrix
+        self._eme: np.ndarray | None = None
         #: :meth:`solve_free`'s inner matrix with every variable free (made when first used)
         self._full: np.ndarray | None = None
+
+    @property
+    def _EME(self) -> np.ndarray:
+        if self._eme is None:
+            self._eme = _inverse(self.Minv) * self._EE if self.k else self.Minv
+        return self._eme
 
     def matvec(self, v: np.ndarray) -> np.ndarray:
         """``B v`` in O(kn)."""
@@ -102,12 +111,7 @@ class CompactBFGS:
         """``E K^{-1} E / delta^2`` with ``K = M^{-1} - E G E / delta`` (``G``: the free
         variables' Gram matrix ``Z_F Z_F^T``)."""
         d, EE = self.delta, self._EE
-        K = self.Minv - G * EE / d
-        try:
-            Kinv = np.linalg.inv(K)
-        except np.linalg.LinAlgError:
-            Kinv = np.linalg.pinv(K)
-        return Kinv * EE / (d * d)
+        return _inverse(self.Minv - G * EE / d) * EE / (d * d)
 
     def solve_free(self, free: np.ndarray, r: np.ndarray) -> np.ndarray:
         """``B_FF^{-1} r`` for the free variables ``free`` (a boolean mask) and ``r`` of
@@ -116,19 +120,38 @@ class CompactBFGS:
         if not self.k:
             return r / self.delta
         nf = int(np.count_nonzero(free))
-        if nf == free.size:  # every variable free: the stored Gram matrix, O(k^2)
-            if self._full is None:
-                self._full = self._inner(self.G)
-            Z, inner = self.Z, self._full
+        if nf == free.size:
+            return self.solve(r)
+        Z = self.Z[:, free]
+        if nf > free.size // 2:  # Z_F Z_F^T = G - Z_A Z_A^T: the smaller side
+            Za = self.Z[:, ~free]
+            inner = self._inner(self.G - Za @ Za.T)
         else:
-            Z = self.Z[:, free]
-            if nf > free.size // 2:  # Z_F Z_F^T = G - Z_A Z_A^T: the smaller side
-                Za = self.Z[:, ~free]
-                inner = self._inner(self.G - Za @ Za.T)
-            else:
-                inner = self._inner(Z @ Z.T)
+            inner = self._inner(Z @ Z.T)
         return r / self.delta + (inner @ (Z @ r)) @ Z
 
+    def solve(self, r: np.ndarray) -> np.ndarray:
+        """``B^{-1} r`` (every variable free): the stored Gram matrix, O(k^2) once, O(kn)."""
+        if not self.k:
+            return r / self.delta
+        if self._full is None:
+            self._full = self._inner(self.G)
+        return r / self.delta + (self._full @ (self.Z @ r)) @ self.Z
+
+
+def _inverse(A: np.ndarray) -> np.ndarray:
+    """The inverse of a small (2k x 2k) matrix by LAPACK's LU (``getrf``/``getri``: a third of
+    ``numpy.linalg.inv``'s call overhead at this size), or its pseudo-inverse when it is
+    singular (pairs nearly dependent), so a product with it is never NaN or an exception."""
+    lu, piv, info = _getrf(A)
+    if info == 0:
+        inv, info = _getri(lu, piv)
+        if info == 0 and np.isfinite(inv).all():
+            return inv
+    return np.linalg.pinv(A)
+
+
+_getrf, _getri = lapack.dgetrf, lapack.dgetri
 
 _MASKS: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
@@ -174,6 +197,7 @@ class LBFGS(_Restarts, HessianStrategy):
         self._short_steps = 0
         self._n = 0
         self.delta = 1.0
+        self._first = True
         self._clear()
 
     def _clear(self) -> None:
@@ -189,6 +213,7 @@ class LBFGS(_Restarts, HessianStrategy):
         pairs are the state)."""
         self._n = n
         self.delta = 1.0
+        self._first = True
         self._just_reset = False
         self._short_steps = 0
         self._clear()
@@ -216,6 +241,13 @@ class LBFGS(_Restarts, HessianStrategy):
     def update(self, s: np.ndarray, y: np.ndarray) -> str:
         """Add the pair ``(s, y)``, Powell-damped against the current matrix; returns
         'updated', 'damped' or 'skipped'."""
+        if self._first:  # scale B0 = delta I first (N&W eq. 6.20), as the dense BFGS does, so
+            # that the first pair is damped against a matrix of the problem's scale
+            self._first = False
+            sy, yy = float(s @ y), float(y @ y)
+            if sy > 0.0 and math.isfinite(yy / sy) and yy > 0.0:
+                self.delta = yy / sy
+                self._B = None
         Bs = self.compact().matvec(s)
         sBs, sy = float(s @ Bs), float(s @ y)
         if not (math.isfinite(sBs) and math.isfinite(sy)) or sBs <= TINY:
@@ -247,7 +279,7 @@ class LBFGS(_Restarts, HessianStrategy):
             self.k -= 1
         k2 = 2 * self.k
         Z[k2], Z[k2 + 1] = s, y
-        P = Z[:k2 + 2] @ np.stack((s, y), axis=1)  # (2k + 2, 2)
+        P = Z[:k2 + 2] @ Z[k2:k2 + 2].T  # (2k + 2, 2)
         G[:k2 + 2, k2:k2 + 2] = P
         G[k2:k2 + 2, :k2 + 2] = P.T
         self.k += 1

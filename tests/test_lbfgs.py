@@ -116,8 +116,41 @@ def test_box_qp_unconstrained_is_the_newton_step():
     inf = np.full(15, np.inf)
     ans = solve_box_qp(B, g, -inf, inf)
     np.testing.assert_allclose(B @ ans.d, -g, rtol=1e-9, atol=1e-12)
+    assert ans.converged
+    assert ans.residual == float(np.abs(g + B @ ans.d).max())  # measured, not assumed
     sub = BoxQPSolver().solve(B, g, np.zeros((0, 15)), -inf, inf)
     assert sub.ok and sub.backend == "lbfgs-box" and sub.lam.size == 0
+
+
+def test_box_qp_unconstrained_step_that_misses_is_rejected(monkeypatch):
+    S, Y = _pairs(15, 4, seed=3)
+    B = _strategy(S, Y).compact()
+    g = np.linspace(1.0, -2.0, 15)
+    inf = np.full(15, np.inf)
+    monkeypatch.setattr(B, "solve", lambda r: -0.5 * r / B.delta)  # not B^{-1} r
+    ans = solve_box_qp(B, g, -inf, inf)
+    assert not ans.converged and ans.residual > 1e-3
+    sub = BoxQPSolver().solve(B, g, np.zeros((0, 15)), -inf, inf)
+    assert not sub.ok and "projected gradient" in sub.attempts[0]
+
+
+def test_first_pair_is_damped_against_the_scaled_start():
+    # as the dense BFGS: B0 = (y'y / s'y) I before the damping test, so a problem scaled by
+    # 1e-6 keeps its first pair (against B0 = I it would be damped towards I)
+    lm = LBFGS()
+    lm.initialize(4)
+    s = np.array([1.0, 0.5, 0.0, 0.0])
+    assert lm.update(s, 1e-6 * s) == "updated"
+    assert lm.delta == pytest.approx(1e-6) and lm.n_damped == 0
+
+
+def test_small_inverse_of_a_singular_matrix_is_finite():
+    from sqpkit.lbfgs import _inverse
+
+    A = np.array([[1.0, 2.0], [2.0, 4.0]])
+    np.testing.assert_allclose(_inverse(A), np.linalg.pinv(A))
+    R = np.array([[4.0, 1.0], [1.0, 3.0]])
+    np.testing.assert_allclose(_inverse(R) @ R, np.eye(2), atol=1e-14)
 
 
 def _quadratic(n: int, bounded: bool):
