@@ -233,7 +233,7 @@ class Recorder:
             "robot_steps_reported": int(got.sum()), "robot_steps_missing": int((~got).sum()),
             "missed_deadlines": int(missed.sum()),
             "missed_deadlines_per_robot": {str(i + 1): int(missed[:, i].sum()) for i in range(M)},
-            "stale_uses": int(np.sum(ages > self.comms.max_age * cfg.Ts + 1e-9)),
+            "stale_uses": int(col("stale_uses").sum()),
             "dropped_messages": {"recorder": dict(self.session.dropped),
                                  "robots": int(np.nanmax(rep[..., _F["dropped"]], axis=0,
                                                          initial=0).sum())

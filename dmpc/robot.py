@@ -216,7 +216,10 @@ def run_robot(cfg: ScenarioConfig, robot: int, connect: str, run: str = "dmpc",
                     "nit": out.nit, "nfev": out.nfev, "collision_rows": out.n_collision_rows,
                     "status": wire.status_code(out.status), "fallback": float(out.fallback),
                     "deadline_missed": float(missed), "step_wall_time": t_end - t_step,
-                    "dropped": float(sum(session.dropped.values()))}
+                    "dropped": float(sum(session.dropped.values())),
+                    # judged by step age, as the robot judged them (``ages`` are wall ages
+                    # in real-time mode)
+                    "stale_uses": float(np.sum(used > comms.max_age))}
             for n, v in zip(("x", "y", "theta"), x):
                 vals[n] = v
             for n, v in zip(("vx", "vy", "omega"), out.u):

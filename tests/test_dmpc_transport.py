@@ -52,7 +52,7 @@ def test_malformed_messages_are_rejected_with_a_reason():
     _bad(good[:10], "short")
     _bad(b"", "short")
     _bad(b"XXXX" + good[4:], "magic")
-    _bad(good[:4] + struct.pack("<H", 2) + good[6:], "version")
+    _bad(good[:4] + struct.pack("<H", wire.VERSION + 1) + good[6:], "version")
     _bad(good[:6] + struct.pack("<H", 99) + good[8:], "kind")
     _bad(good[:-8], "size")
     _bad(good + b"\0" * 8, "size")

@@ -100,6 +100,8 @@ def test_impaired_lockstep_equals_impaired_in_process(cfg):
     ref = dmpc.run(cfg, impairments=imp)
     assert _sha(res) == _sha(ref)
     assert np.array_equal(res.message_age, ref.message_age, equal_nan=True)
+    stale = ref.metrics["comms"]["stale_uses"]
+    assert stale > 0 and res.metrics["comms"]["stale_uses"] == stale
     assert _gone([p.pid for p in procs])
 
 

@@ -6,7 +6,7 @@ Every message is ``HEADER + payload``, all little-endian:
 offset  type     field
 ======  =======  ==========================================================================
 0       4 bytes  magic ``b"DMPC"``
-4       uint16   layout version (:data:`VERSION`, currently 1)
+4       uint16   layout version (:data:`VERSION`, currently 2)
 6       uint16   kind: 1 prediction, 2 report, 3 hello, 4 start, 5 bye
 8       uint16   robot (0-based; 0xFFFF for the recorder)
 10      uint16   ``n``: rows of the predicted trajectory (``Np + 1``), or the payload's
@@ -60,7 +60,7 @@ __all__ = [
 ]
 
 MAGIC = b"DMPC"
-VERSION = 1
+VERSION = 2
 HEADER = struct.Struct("<4sHHHHIqd")
 HEADER_SIZE = HEADER.size  # 32
 PREDICTION, REPORT, HELLO, START, BYE = 1, 2, 3, 4, 5
@@ -76,6 +76,7 @@ REPORT_FIELDS = (
     "x_next", "y_next", "theta_next",    # x(k + 1) of the robot's plant
     "solve_time", "build_time", "nit", "nfev", "collision_rows", "status", "fallback",
     "deadline_missed", "step_wall_time", "dropped",
+    "stale_uses",                        # robots' predictions used beyond max_age steps
 )
 #: Solver statuses by code (``report.status``); unknown names are sent as ``len(STATUS_NAMES)``.
 STATUS_NAMES = ("SUCCESS", "MAX_ITER", "MAX_TIME", "SMALL_STEP", "LINESEARCH_FAILED",
