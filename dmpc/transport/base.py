@@ -290,10 +290,8 @@ class InProcessTransport:
     def __init__(self, n_robots: int, impairments: ImpairmentModel | None = None):
         self.M = n_robots
         self.boxes = [Mailbox(i, n_robots, impairments) for i in range(n_robots)]
-        self.sent = 0
 
     def publish(self, msg: Message) -> None:
-        self.sent += 1
         for box in self.boxes:
             box.put(msg, msg.send_time)
 

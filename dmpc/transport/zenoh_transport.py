@@ -85,7 +85,6 @@ class ZenohSession:
         self.n_robots = n_robots
         self.rows = rows
         self.dropped: Counter = Counter()
-        self.received = 0
         self._lock = threading.Lock()
         self._subs: list = []
         self._pubs: dict[str, Any] = {}
@@ -107,8 +106,6 @@ class ZenohSession:
                 with self._lock:
                     self.dropped["other"] += 1
                 return
-            with self._lock:
-                self.received += 1
             try:
                 on_message(msg, now)
             except Exception:  # noqa: BLE001 - a handler bug must not kill Zenoh's thread
@@ -157,14 +154,11 @@ class ZenohTransport:
         self.run = run
         self.robot = robot
         self.box = mailbox
-        self.latency: list[float] = []
         session.subscribe(key(run, "pred"), self._on_prediction)
 
     def _on_prediction(self, msg: Message, now: float) -> None:
         if msg.kind != PREDICTION or msg.robot == self.robot:
             return
-        if len(self.latency) < 100_000:
-            self.latency.append(now - msg.send_time)
         self.box.put(msg, now)
 
     def publish(self, payload: bytes) -> None:
