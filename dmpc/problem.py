@@ -32,6 +32,7 @@ from typing import Any, Optional, Sequence
 import numpy as np
 from numpy.typing import ArrayLike
 
+from .config import _choice, _number
 from .cost import CollisionConstraint, LocalCost, Rollout, WeightStructure
 from .errors import ConfigError
 
@@ -281,14 +282,6 @@ def _array(name: str, v: Any, shape: Optional[tuple]) -> np.ndarray:
     return a
 
 
-def _check_scalar(name: str, v: Any, positive: bool = False) -> None:
-    ok = isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(v, bool) \
-        and np.isfinite(v) and (v > 0 if positive else v >= 0)
-    if not ok:
-        raise ConfigError(f"{name} must be a finite number {'> 0' if positive else '>= 0'}; "
-                          f"got {v!r}.")
-
-
 def _validate(robot, x_init, U0, reference, Ts, weights, lower, upper, neighbours,
               neighbour_predictions, consensus_offsets, others, other_robots, d_safe,
               collision, penalty_weight, activation_margin, gradient, hessian) -> None:
@@ -306,15 +299,13 @@ def _validate(robot, x_init, U0, reference, Ts, weights, lower, upper, neighbour
     upper = _array("upper", upper, (3,))
     if np.any(lower > upper):
         raise ConfigError(f"lower must be <= upper componentwise; got {lower} and {upper}.")
-    _check_scalar("Ts", Ts, positive=True)
-    _check_scalar("d_safe", d_safe)
-    _check_scalar("penalty_weight", penalty_weight)
-    _check_scalar("activation_margin", activation_margin)
-    for name, v, choices in (("collision", collision, ("constraint", "penalty", "off")),
-                             ("gradient", gradient, ("analytic", "fd")),
-                             ("hessian", hessian, ("bfgs", "sr1", "gauss-newton", "exact"))):
-        if v not in choices:
-            raise ConfigError(f"{name}={v!r} is not valid; choose one of {list(choices)}.")
+    _number("Ts", Ts, positive=True)
+    for name, v in (("d_safe", d_safe), ("penalty_weight", penalty_weight),
+                    ("activation_margin", activation_margin)):
+        _number(name, v, nonneg=True)
+    _choice("collision", collision, ("constraint", "penalty", "off"))
+    _choice("gradient", gradient, ("analytic", "fd"))
+    _choice("hessian", hessian, ("bfgs", "sr1", "gauss-newton", "exact"))
     if not isinstance(weights, dict) or any(k not in weights for k in ("Q", "Qc", "R", "Qf")):
         raise ConfigError("weights must be a dict with Q, Qc, R and Qf (3x3 arrays).")
     for k in ("Q", "Qc", "R", "Qf"):
