@@ -1,7 +1,7 @@
 """DMPC under communication impairments, and the cost of running it over Zenoh (issue 14).
 
     python -m bench study comms [--scenario circle] [--delays 0,1,2,3,4,5]
-        [--losses 0,0.1,0.2,0.3,0.4,0.5] [--repeats 3] [--realtime-duration S]
+        [--losses 0,0.1,0.2,0.3,0.4,0.5] [--rounds 3] [--realtime-duration S]
         [--out bench/results/comms.md]
 
 1. **Impairment grid**: formation RMS (mean over the followers, after the transient) and the
@@ -173,8 +173,6 @@ def main(argv: list[str] | None = None) -> int:
                     help="delays in steps (comma-separated)")
     ap.add_argument("--losses", type=_floats, default=[0, 0.1, 0.2, 0.3, 0.4, 0.5],
                     help="loss probabilities (comma-separated)")
-    ap.add_argument("--repeats", type=int, default=None,
-                    help="rounds of the cost comparison (default: --rounds)")
     ap.add_argument("--duration", type=float, default=None, metavar="S",
                     help="shorten every run (default: the scenario's duration)")
     ap.add_argument("--realtime-duration", type=float, default=None, metavar="S",
@@ -183,10 +181,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="also the grid without noise (default: yes)")
     args = ap.parse_args(argv)
     check_rounds(ap, args)
-    if args.repeats is None:
-        args.repeats = args.rounds
     if args.quick:  # a tiny run of every code path, for the test suite
-        args.delays, args.losses, args.repeats = [0, 2], [0, 0.5], 1
+        args.delays, args.losses, args.rounds = [0, 2], [0, 0.5], 1
         args.duration, args.no_noise_grid = 1.0, False
     clock = Clock()
     from bench.environment import describe
@@ -203,7 +199,7 @@ def main(argv: list[str] | None = None) -> int:
     rows = grid(args.scenario, args.delays, args.losses, noise=True, duration=dur)
     quiet = grid(args.scenario, args.delays, args.losses, noise=False, duration=dur) \
         if args.no_noise_grid else []
-    cost = cost_per_step(args.scenario, args.repeats, dur)
+    cost = cost_per_step(args.scenario, args.rounds, dur)
     rt = [real_time(s, rt_dur if rt_dur is not None else dur) for s in dmpc.SCENARIOS]
     d_safe = dmpc.load_scenario(args.scenario).d_safe
     png = args.out.with_suffix(".png")
@@ -252,7 +248,7 @@ def main(argv: list[str] | None = None) -> int:
     zn = statistics.median(cost["zenoh"]) * 1e3
     lines += [
         "## Latency and wall-clock cost per step (loopback)", "",
-        f"{args.repeats} interleaved rounds of the full {args.scenario} scenario "
+        f"{args.rounds} interleaved rounds of the full {args.scenario} scenario "
         f"({_scenario(args.scenario, dur).steps} steps, 5 robots); medians over rounds.", "",
         "| | value |", "|---|---|",
         f"| fleet wall time per step, in-process (one loop) | {ip:.2f} ms |",
