@@ -225,7 +225,7 @@ def test_study_script_writes_table_figure_and_environment(tmp_path):
     from bench.study_comms import main
 
     out = tmp_path / "comms.md"
-    assert main(["--delays", "0,2", "--losses", "0,0.5", "--repeats", "1", "--duration", "1",
+    assert main(["--delays", "0,2", "--losses", "0,0.5", "--rounds", "1", "--duration", "1",
                  "--no-no-noise-grid", "--out", str(out)]) == 0
     text = out.read_text()
     assert "| 2 |" in text and "loss 50%" in text and "missed deadlines" in text
