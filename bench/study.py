@@ -52,6 +52,7 @@ STUDIES: dict[str, str] = {
     "comms": "bench.study_comms",
     "quadratics": "bench.study_quadratics",
     "large": "bench.study_large",
+    "midsize": "bench.study_midsize",
 }
 
 #: Where the studies write their results by default.
