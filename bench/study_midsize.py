@@ -73,13 +73,30 @@ def _sqpkit(p: Any, exact: bool, max_time: float) -> dict[str, Any]:
     t0 = time.perf_counter()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
-        r = sqpkit.minimize(**kw, options={"max_time": max_time})
+        r = sqpkit.minimize(**kw, options={"max_time": max_time, "history": True})
     wall = time.perf_counter() - t0
     status = getattr(r.status, "name", r.status)
     return {"time": wall, "fun": float(r.fun), "x": np.asarray(r.x),
             "status": str(status)[:80], "success": bool(r.success),
             "nit": int(r.nit), "nfev": int(getattr(r, "nfev", 0) or 0),
-            "njev": int(getattr(r, "njev", 0) or 0)}
+            "njev": int(getattr(r, "njev", 0) or 0),
+            "qp": ",".join(sorted(r.qp_solvers)), "diag": diagnosis(r.history or [])}
+
+
+def diagnosis(hist: list[dict[str, Any]]) -> str:
+    """One line on a sqpkit run from its per-iteration history: step lengths (alpha), the
+    optimality measure (first, best, last), feasibility, penalty, elastic QPs and SOCs."""
+    if not hist:
+        return "no iteration"
+    a = [h["alpha"] for h in hist]
+    tail = a[-20:]
+    opt = [h["optimality"] for h in hist]
+    last = hist[-1]
+    return (f"alpha median {statistics.median(a):.2g} (last {len(tail)}: {sum(x < 1 for x in tail)}"
+            f" < 1, min {min(tail):.1g}); optimality {opt[0]:.1e} -> best {min(opt):.1e} -> last "
+            f"{opt[-1]:.1e}; maxcv {last['maxcv']:.0e}; step {last['step_norm']:.1e}; penalty "
+            f"{last['penalty']:.2g}; elastic {sum(bool(h['elastic']) for h in hist)}, soc "
+            f"{sum(bool(h['soc']) for h in hist)}")
 
 
 def _ipopt(p: Any, tol: float, max_iter: int) -> dict[str, Any]:
@@ -321,7 +338,8 @@ def summarise(runs: list[dict[str, Any]], refs: dict[str, dict[str, Any]],
             if r is not None and ip.get("solved") and not r.get("solved"):
                 lines.append(f"- {name} ({p}): {r.get('status')}, {r.get('nit')} iterations, "
                              f"error {_fmt(rel_err(r.get('fun'), refs[name]['value']), '.1e')}, "
-                             f"maxcv {_fmt(r.get('maxcv'), '.0e')}")
+                             f"maxcv {_fmt(r.get('maxcv'), '.0e')}; QP {r.get('qp', '')}; "
+                             f"{r.get('diag', '')}")
     lines += ["", "## Reference values", "",
               "| problem | n | known f* | source | tight IPOPT (tol 1e-12) | IPOPT status |",
               "|---|---|---|---|---|---|"]

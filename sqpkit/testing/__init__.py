@@ -4,7 +4,8 @@ Hock-Schittkowski problems (tag ``'hs'``), classic ones (Rosenbrock, Maratos, ..
 and degenerate ones.  Each :class:`TestProblem` gives scipy-style callables
 (:meth:`TestProblem.scipy_kwargs`, exact derivatives via CasADi) and a CasADi NLP
 (:meth:`TestProblem.casadi_nlp`).  Importing this package does not import CasADi, nor any other
-part of sqpkit.
+part of sqpkit.  :mod:`sqpkit.testing.cutest` holds middle-size CUTEst problems (100 < n <= 2000)
+written from their formulations, with analytic sparse derivatives.
 
 Examples
 --------
@@ -17,7 +18,7 @@ Examples
 
 from __future__ import annotations
 
-from . import classic, hs  # noqa: F401  (registers the problems)
+from . import classic, cutest, hs  # noqa: F401  (registers the problems; cutest: its own set)
 from .catalogue import (
     DERIVED_TAGS,
     INF,
@@ -42,6 +43,7 @@ __all__ = [
     "STRUCTURE_TAGS",
     "TestProblem",
     "casadi_ops",
+    "cutest",
     "get",
     "hs_problems",
     "register",

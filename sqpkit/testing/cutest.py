@@ -36,10 +36,10 @@ TORSION      bounds        p (grid)    400        tight IPOPT
 OBSTCL       bounds        p (grid)    400        tight IPOPT
 JNLBRNG      bounds        p (grid)    400        tight IPOPT
 HAGER1       equality      N           1001       SIF SOLTN(500) 0.88079714798
-DTOC3        equality      N           299        SIF SOLUTION(100) 234.286202920
-DTOC3L       equality      N           1499       SIF SOLUTION(500) 235.084407947
-LUKVLE1      equality      n           500        0 (x = 1, SIF SOLTN 0.0)
-LUKVLI1      inequality    n           500        0 (x = 1)
+DTOC3        equality      N           299        exact (KKT solve of the QP)
+DTOC3L       equality      N           1499       exact (KKT solve of the QP)
+LUKVLE1      equality      n           500        0 (x = 1, SIF SOLTN 0.0; global)
+LUKVLI1      inequality    n           500        0 (x = 1; global)
 CVXQP1       equality      n           1000       tight IPOPT (SIF: 1.08751D+06, 6 digits)
 CVXQP2       equality      n           500        tight IPOPT
 CVXQP3       equality      n           500        tight IPOPT
@@ -60,7 +60,11 @@ marked ``-type`` in its notes (TORSION, OBSTCL, JNLBRNG, CATENARY are MINPACK-2 
 5-point discretisations written by us, not CUTEst's exact finite-element forms) and its
 reference value is a tight IPOPT solve of *this* formulation (``f_ref`` None here; the bench
 computes it).  Where the optimum is known in closed form for this formulation (a zero residual,
-a vertex of the bounds) it is given exactly.  DTOC3L is DTOC3 at N = 500 (a second size).
+a vertex of the bounds, a QP's KKT solve) it is given exactly.  DTOC3L is DTOC3 at N = 500 (a
+second size); DTOC3's SIF SOLUTION values are not accurate beyond N = 10 (see its
+``ref_source``), so its reference is the exact QP optimum.  LUKVLE1 and LUKVLI1 are nonconvex:
+their reference is the global value 0 (at x = 1), and from the standard start IPOPT and sqpkit
+may stop at other KKT points (LUKVLE1: f = 6.2324586 at every n we tried).
 
 Examples
 --------
@@ -813,7 +817,7 @@ def dtoc3(N: int, name: str = "DTOC3") -> CutestProblem:
                                x[Y2[:-1]] - S * x[Y1[:-1]] + S * x[U] - x[Y2[1:]]])
 
     def el(x: np.ndarray) -> list[Elem]:
-        out = []
+        out: list[Elem] = []
         for idx, w in ((Y1[1:], 2.0), (Y2[1:], 1.0), (U, 6.0)):
             out.append((idx[:, None], (S * w * x[idx])[:, None], np.full((N - 1, 1, 1), S * w)))
         return out
@@ -832,10 +836,30 @@ def dtoc3(N: int, name: str = "DTOC3") -> CutestProblem:
     sol = {10: 224.590381002, 50: 233.278523083, 100: 234.286202920, 500: 235.084407947,
            1000: 235.182824435}
     m = 2 * (N - 1)
-    return CutestProblem(name, N, n, x0, lb, ub, f, el, c, cel, np.zeros(m), np.zeros(m),
-                         f_ref=sol.get(N), ref_source=f"SIF SOLUTION({N})" if N in sol else
-                         "tight IPOPT", kind="constrained", source="Coleman and Liao, 1992, "
-                         "problem 3 (CUTE DTOC3)")
+    p = CutestProblem(name, N, n, x0, lb, ub, f, el, c, cel, np.zeros(m), np.zeros(m),
+                      kind="constrained", source="Coleman and Liao, 1992, problem 3 (CUTE "
+                      "DTOC3)", notes="A convex equality-constrained QP.")
+    p.f_ref = _equality_qp_optimum(p)
+    p.ref_source = ("exact: one sparse KKT solve of the QP"
+                    + (f" (SIF SOLUTION({N}) {sol[N]}: agrees to 4e-9 at N = 10, but is "
+                       "off by 8e-7 / 6e-6 / 2e-7 relative at N = 50 / 100 / 500)"
+                       if N in sol else ""))
+    return p
+
+
+def _equality_qp_optimum(p: CutestProblem) -> float:
+    """The optimum of an equality-constrained convex QP whose only bounds fix variables
+    (``lb == ub``): one sparse KKT solve."""
+    from scipy.sparse.linalg import spsolve
+
+    fixed = np.flatnonzero(p.lb == p.ub)
+    x = np.zeros(p.n)
+    E = sp.csr_matrix((np.ones(fixed.size), (np.arange(fixed.size), fixed)),
+                      shape=(fixed.size, p.n))
+    K = sp.bmat([[p.hess(x), p.jac(x).T, E.T], [p.jac(x), None, None], [E, None, None]],
+                format="csc")
+    sol = spsolve(K, np.concatenate([-p.grad(x), -p.cons(x), p.lb[fixed]]))
+    return p.fun(sol[:p.n])
 
 
 def dtoc3l(N: int) -> CutestProblem:
