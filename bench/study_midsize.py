@@ -23,7 +23,8 @@ Peers, each as an expert would run it (tolerances stated in the result file):
 "Solved" = the solver's own success flag AND ``|f - f_ref| <= 1e-6 max(1, |f_ref|)`` AND the
 largest bound/constraint violation <= 1e-6. ``f_ref`` is the problem's known optimal value
 (closed form or the SIF file's SOLTN, see the module docstring of ``sqpkit.testing.cutest``)
-where it has one, else a tight IPOPT solve (``tol`` 1e-12) of the same instance; the tight
+where it has one, else a tight IPOPT solve (``tol`` 1e-12, ``bound_relax_factor`` 0, so that
+its point is feasible) of the same instance; the tight
 IPOPT value is recorded beside every known value as a check of the formulation.
 
 Every run is a fresh subprocess with a time-out (default 60 s); runs are interleaved over
@@ -99,14 +100,14 @@ def diagnosis(hist: list[dict[str, Any]]) -> str:
             f"{sum(bool(h['soc']) for h in hist)}")
 
 
-def _ipopt(p: Any, tol: float, max_iter: int) -> dict[str, Any]:
+def _ipopt(p: Any, tol: float, max_iter: int, extra: dict[str, Any]) -> dict[str, Any]:
     import casadi as ca
     import numpy as np
 
     nlp, args = p.casadi_nlp()
     t0 = time.perf_counter()
     solver = ca.nlpsol("s", "ipopt", nlp, {**_IPOPT_QUIET, "ipopt.tol": tol,
-                                           "ipopt.max_iter": max_iter})
+                                           "ipopt.max_iter": max_iter, **extra})
     setup = time.perf_counter() - t0
     t0 = time.perf_counter()
     res = solver(**args)
@@ -161,7 +162,8 @@ def worker(spec: dict[str, Any]) -> dict[str, Any]:
     if peer in ("sqpkit-exact", "sqpkit-bfgs"):
         out = _sqpkit(p, peer == "sqpkit-exact", spec["max_time"])
     elif peer in ("ipopt", "ref"):
-        out = _ipopt(p, 1e-12 if peer == "ref" else 1e-8, spec["max_iter"])
+        out = _ipopt(p, 1e-12 if peer == "ref" else 1e-8, spec["max_iter"],
+                     {"ipopt.bound_relax_factor": 0.0} if peer == "ref" else {})
     elif peer in ("slsqp", "trust-constr"):
         out = _scipy(p, "SLSQP" if peer == "slsqp" else "trust-constr", spec["max_iter"])
     else:
@@ -341,12 +343,14 @@ def summarise(runs: list[dict[str, Any]], refs: dict[str, dict[str, Any]],
                              f"maxcv {_fmt(r.get('maxcv'), '.0e')}; QP {r.get('qp', '')}; "
                              f"{r.get('diag', '')}")
     lines += ["", "## Reference values", "",
-              "| problem | n | known f* | source | tight IPOPT (tol 1e-12) | IPOPT status |",
-              "|---|---|---|---|---|---|"]
+              "The reference f_ref is the known value where there is one, else the tight "
+              "IPOPT value (tol 1e-12, bound_relax_factor 0).", "",
+              "| problem | n | known f* | source | tight IPOPT | its maxcv | IPOPT status |",
+              "|---|---|---|---|---|---|---|"]
     for name, ref in refs.items():
         lines.append(f"| {name} | {ref['n']} | {_fmt(ref['known'], '.12g')} | "
                      f"{ref.get('source', '')} | {_fmt(ref['ipopt'], '.12g')} | "
-                     f"{ref.get('ipopt_status')} |")
+                     f"{_fmt(ref.get('ipopt_maxcv'), '.0e')} | {ref.get('ipopt_status')} |")
     return lines
 
 

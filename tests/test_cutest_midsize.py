@@ -84,6 +84,9 @@ def test_known_values_are_attained_where_they_are_closed_form():
     x = np.ones(16)
     x[-1] = 0.0
     assert cutest.build("ARWHEAD", 16).fun(x) == 0.0
+    p = cutest.build("POWELL20", 12)  # all constraints active at the optimum: a line
+    r = sqpkit.minimize(**p.scipy_kwargs())
+    assert r.success and r.fun == pytest.approx(p.f_ref, rel=1e-12) and r.maxcv < 1e-9
     with pytest.raises(KeyError, match="unknown problem"):
         cutest.build("ARWHEED")
 

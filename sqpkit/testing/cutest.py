@@ -43,7 +43,7 @@ LUKVLI1      inequality    n           500        0 (x = 1; global)
 CVXQP1       equality      n           1000       tight IPOPT (SIF: 1.08751D+06, 6 digits)
 CVXQP2       equality      n           500        tight IPOPT
 CVXQP3       equality      n           500        tight IPOPT
-POWELL20     inequality    n           500        tight IPOPT
+POWELL20     inequality    n           500        exact (closed form)
 CATENARY     equality      N (links)   303        tight IPOPT
 ===========  ============  ==========  =========  ==============================================
 
@@ -975,8 +975,13 @@ def powell20(n: int) -> CutestProblem:
                 (np.array([n - 1]), np.array([[0, n - 1]]), np.array([[1.0, -1.0]]), None)]
 
     cl = np.concatenate([bk, [n - 0.5]])
+    # every constraint active: x = s - mean(s) with s the partial sums of the bounds b_k
+    s = np.concatenate([[0.0], np.cumsum(bk)])
+    f_ref = 0.5 * float(np.sum((s - s.mean()) ** 2))
     return CutestProblem("POWELL20", n, n, np.zeros(n), *_free(n), f, el, c, cel, cl,
-                         np.full(n, INF), kind="constrained", ref_source="tight IPOPT",
+                         np.full(n, INF), kind="constrained", f_ref=f_ref,
+                         ref_source="exact: the feasible set is the line x = s + t 1 (all "
+                         "constraints active), minimised at t = -mean(s)",
                          source="Powell, 'On the quadratic programming algorithm of Goldfarb "
                          "and Idnani', 1985 (CUTE POWELL20)")
 
