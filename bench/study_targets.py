@@ -29,18 +29,22 @@ from typing import Any, Optional, Sequence
 
 from . import study
 
-#: (label, spec name) of the sqpkit and SLSQP configurations; the first is the reference.
+#: (label, spec name) of sqpkit's per-robot solves (``solver.batch = false``) and SLSQP.
 BASE = [
-    ("sqpkit default: DAQP, BFGS, warm", "sqpkit-daqp-an-bfgs-warm"),
-    ("sqpkit: DAQP, Gauss-Newton, warm", "sqpkit-daqp-an-gn-warm"),
-    ("sqpkit: DAQP, exact Hessian (Newton), warm", "sqpkit-daqp-an-exact-warm"),
+    ("sqpkit per robot (solver.batch = false): DAQP, BFGS, warm", "sqpkit-daqp-an-bfgs-warm"),
+    ("sqpkit per robot: DAQP, Gauss-Newton, warm", "sqpkit-daqp-an-gn-warm"),
+    ("sqpkit per robot: DAQP, exact Hessian (Newton), warm", "sqpkit-daqp-an-exact-warm"),
     ("SLSQP, forward differences (paper)", "slsqp-fd"),
     ("SLSQP, analytic gradient", "slsqp-an"),
     ("sqpmethod, previous bench set-up (qrqp, tol 1e-8, all row slots)", "sqpmethod-gn-warm"),
 ]
-#: (label, spec name) of sqpkit's default settings with the robots' problems of a step batched.
-BATCHED = ("sqpkit batched (solver.batch): DAQP per robot block, BFGS per robot, warm",
+#: (label, spec name) of sqpkit's default: the robots' problems of a step solved as one batch
+#: (``solver.batch``, on by default in the simulation since it can run there); the reference.
+BATCHED = ("sqpkit default (batched, solver.batch): DAQP per robot block, BFGS per robot, warm",
            "sqpkit-daqp-an-bfgs-warm-batch")
+#: (label, spec name) of the batch with each robot's exact Hessian (``solver.hessian = 'exact'``).
+BATCHED_EXACT = ("sqpkit batched: DAQP per robot block, exact Hessian (Newton) per robot, warm",
+                 "sqpkit-daqp-an-exact-warm-batch")
 #: sqpmethod's QP solvers, all measured (``tuned`` configurations).
 QPSOLS = ("qrqp", "qpoases", "hpipm", "osqp", "daqp")
 #: QP solvers of the JIT-compiled sqpmethod (the compiled reference).
@@ -56,9 +60,12 @@ def configurations(quick: bool = False) -> list[tuple[str, Any]]:
     specs = all_specs()
     out = [(lab, specs[name]) for lab, name in BASE
            if specs.get(name) is not None]
-    # the batched solve (dmpc's solver.batch): one sqpkit solve for all robots of a step
-    out.insert(1, (BATCHED[0], SolverSpec(BATCHED[1], "sqpkit", "analytic", "bfgs", "daqp",
+    # the batched solves (dmpc's solver.batch): one sqpkit solve for all robots of a step; the
+    # default first (the reference of every ratio)
+    out.insert(0, (BATCHED[0], SolverSpec(BATCHED[1], "sqpkit", "analytic", "bfgs", "daqp",
                                            warm=True, batch=True)))
+    out.insert(2, (BATCHED_EXACT[0], SolverSpec(BATCHED_EXACT[1], "sqpkit", "analytic",
+                                                 "exact", "daqp", warm=True, batch=True)))
     if casadi_available():
         for qp in QPSOLS:
             out.append((f"sqpmethod, Gauss-Newton, {qp}, tuned",
@@ -72,7 +79,7 @@ def configurations(quick: bool = False) -> list[tuple[str, Any]]:
                         SolverSpec(f"sqpmethod-{qp}-an-gn-warm-tuned-jit", "sqpmethod",
                                    "analytic", "gn", qp, warm=True, tuned=True, jit=True)))
     if quick:
-        keep = ("sqpkit-daqp-an-bfgs-warm", BATCHED[1], "slsqp-an", "sqpmethod-gn-warm",
+        keep = (BATCHED[1], "sqpkit-daqp-an-bfgs-warm", "slsqp-an", "sqpmethod-gn-warm",
                 "sqpmethod-daqp-an-gn-warm-tuned", "ipopt-an-exact-warm-tuned")
         out = [(lab, s) for lab, s in out if s.name in keep]
     return out
@@ -171,13 +178,16 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
          "functions / the QP solver; wall = the solve call's wall-clock time as dmpc logs it, "
          "CPU = the process CPU time (`time.process_time`) of the same call (both include "
          "the two clock reads around it, a few us, for every configuration)",
-         "**Batched** (`solver.batch`, `dmpc/batch.py`): the 5 robots' local problems of a "
-         "step solved as one sqpkit problem (stacked variables, block-diagonal Jacobian, one "
-         "BFGS block per robot, the QP solved block by block with DAQP); its per robot-step "
-         "time is the batch's time divided by 5, its it. and f-evals are the batch's (every "
-         "robot's functions are evaluated that often); every robot's part passes its own KKT "
-         "test (`tol=1e-6`, `constraint_tol=1e-8`) or is solved again on its own (counted: "
-         "'solved again' in the fallbacks column)"])
+         "**sqpkit default = batched** (`solver.batch`, `dmpc/batch.py`; the simulation's "
+         "default since it can run there, `solver.batch = false` for one solve per robot, "
+         "which a robot process of the distributed mode always does): the 5 robots' local "
+         "problems of a step solved as one sqpkit problem (stacked variables, block-diagonal "
+         "Jacobian, one Hessian block per robot: BFGS, or each robot's exact Hessian, the QP "
+         "solved block by block with DAQP); its per robot-step time is the batch's time "
+         "divided by 5, its it. and f-evals are the batch's (every robot's functions are "
+         "evaluated that often); every robot's part passes its own KKT test (`tol=1e-6`, "
+         "`constraint_tol=1e-8`) or is solved again on its own (counted: 'solved again' in "
+         "the fallbacks column)"])
     verdict: list[str] = []
     panels: dict[str, list] = {"wall": [], "cpu": []}
     for form in forms:
@@ -220,9 +230,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             (lab, 1e3 * t, 1e3 * tp) for lab, _, t, tp, _, _, _ in rows]))
         panels["cpu"].append((f"--collision {form}: CPU time", [
             (lab, 1e3 * c, 1e3 * cp) for lab, _, _, _, c, cp, _ in rows]))
-        batched = [row for row in rows if row[1].batch]
-        for who, (_, _, who_t, _, who_c, _, who_r0) in \
-                [("sqpkit (default, per robot)", rows[0])] + [(f"{b[0]}", b) for b in batched]:
+        whos = [("sqpkit default (batched)", rows[0])] + [
+            (b[0], b) for b in rows[1:] if b[1].family == "sqpkit" and b[1].batch] + [
+            ("sqpkit per robot (solver.batch = false)", b) for b in rows
+            if b[1].name == BASE[0][1]]
+        for who, (_, _, who_t, _, who_c, _, who_r0) in whos:
             who_rms = who_r0["formation_rms"]
             verdict += _verdict(form, who, rows, who_t, who_c, who_rms, who_r0["failures"])
     figs = {k: study.bar_figure(args.out.parent / "figures" / f"{args.out.stem}"

@@ -3,15 +3,21 @@
 With the synchronous exchange every robot's local problem at step k uses only what the others
 sent at step k (their predictions under the shifted plans), never what another robot computes
 at step k: the problems of one step are independent. :class:`BatchSolver` solves them together
-as **one** ``sqpkit.Problem`` (``solver.batch = true``):
+as **one** ``sqpkit.Problem`` (``solver.batch``: the in-process simulation's default where
+the settings allow it, see :func:`batch_obstacle`):
 
 * variables: the stacked local variables ``x = [x_1; ...; x_R]`` (``R`` robots, ``3 Np`` each);
 * objective: the sum of the local costs; gradient: the stacked local gradients;
 * constraints: the local collision rows stacked (block-diagonal Jacobian), bounds stacked;
-* Hessian approximation: block diagonal, one quasi-Newton matrix per robot
-  (:class:`BlockQuasiNewton`), each updated with its robot's part of the step and of the
-  change in the Lagrangian gradient, which (the Jacobian being block diagonal) is the robot's
-  own: the quasi-Newton model of each robot is the one its own solve would build.
+* Hessian: block diagonal. With ``solver.hessian`` ``'bfgs'`` or ``'sr1'`` one quasi-Newton
+  matrix per robot (:class:`BlockQuasiNewton`; BFGS blocks of one size are kept as one
+  (R, b, b) array and updated together), each updated with its robot's part of the step and
+  of the change in the Lagrangian gradient, which (the Jacobian being block diagonal) is the
+  robot's own: the quasi-Newton model of each robot is the one its own solve would build. With
+  ``'exact'`` or ``'gauss-newton'`` each robot's own second derivatives
+  (:class:`BlockHessian`, evaluated for all robots at once), each block made positive
+  definite on its own as sqpkit does a robot's matrix;
+* the QP: separable, solved block by block by DAQP (:class:`BlockQP`);
 
 So sqpkit's per-iteration and per-solve Python overhead is paid once per step instead of once
 per robot. What is shared is the SQP's globalisation: one line-search step length, one merit
@@ -22,8 +28,9 @@ Honesty rules:
 
 * **Per-robot KKT test.** A batch that ends ``SUCCESS`` passed the KKT test of the stacked
   problem, whose scale is the largest robot gradient. Each robot's part is therefore tested
-  again on its own (:func:`sqpkit.kkt_residuals` at its own point, with its own multipliers,
-  against the same ``tol`` and ``constraint_tol``), exactly the test its own solve would pass.
+  again on its own (the residuals of :func:`sqpkit.kkt_residuals` at its own point, with its
+  own multipliers, reduced per robot, :meth:`BatchProblem.robot_kkts`; against the same ``tol``
+  and ``constraint_tol``), exactly the test its own solve would pass.
 * **Fallback.** A robot whose part fails that test (or all of them, when the batch fails or
   raises) is solved again on its own by its robot's local solver, from the same initial guess
   and warm start it would have had; counted per robot (``SimulationResult.batch_fallback``,
@@ -40,54 +47,87 @@ import time
 from dataclasses import dataclass
 from typing import Any, Optional, Sequence
 
+import daqp
 import numpy as np
 import sqpkit
+from sqpkit.hessian import (CONVEXIFY_ABS, CONVEXIFY_REL, POWELL_DAMPING, QN_DIVERGED,
+                             RESET_ALPHA, RESET_FLOOR_ABS, RESET_FLOOR_REL, TINY, _Restarts,
+                             convexify)
 from sqpkit.qp import QPAnswer, QPData
+from sqpkit.qp.daqp_ import DAQP_INF, SENSE_EQUALITY, DaqpBackend
 
 from .errors import ConfigError
-from .problem import LocalProblem
+from .problem import LocalProblem, _box
 
-__all__ = ["BlockQuasiNewton", "BlockQP", "BatchProblem", "BatchSolver", "RobotPart",
-           "BATCH_HESSIANS", "check_batch_options"]
+__all__ = ["BlockQuasiNewton", "BlockHessian", "BlockQP", "BatchProblem", "BatchSolver",
+           "RobotPart", "BATCH_HESSIANS", "check_batch_options", "batch_obstacle"]
 
-#: dmpc Hessian choices a batch runs (quasi-Newton, one block per robot).
-BATCH_HESSIANS = ("bfgs", "sr1")
+#: dmpc Hessian choices a batch runs: quasi-Newton (one matrix per robot, BlockQuasiNewton) or
+#: each robot's own second derivatives (BlockHessian).
+QUASI_NEWTON = ("bfgs", "sr1")
+BATCH_HESSIANS = QUASI_NEWTON + ("gauss-newton", "exact")
 
 
 def check_batch_options(solver: Any, exchange: str) -> None:
-    """Raise :class:`~dmpc.errors.ConfigError` if ``solver.batch`` cannot run with these
-    settings (``solver``: a :class:`~dmpc.config.SolverConfig`; ``exchange``:
+    """Raise :class:`~dmpc.errors.ConfigError` if ``solver.batch = true`` cannot run with
+    these settings (``solver``: a :class:`~dmpc.config.SolverConfig`; ``exchange``:
     ``controller.exchange``). Each message names the option and the fix."""
-    if not solver.batch:
+    if solver.batch is not True:
         return
+    why = batch_obstacle(solver, exchange)
+    if why is not None:
+        raise ConfigError(why)
+
+
+def batch_obstacle(solver: Any, exchange: str) -> Optional[str]:
+    """Why the local problems of one step cannot be solved as one batch with these settings
+    (the message :func:`check_batch_options` raises), or None when they can."""
     if exchange != "synchronous":
-        raise ConfigError(
+        return (
             f"solver.batch = true needs controller.exchange = 'synchronous' (got {exchange!r}): "
             "with the Gauss-Seidel exchange a robot's problem depends on the fresh prediction of "
             "the robots solved before it in the same step, so the problems of one step are not "
             "independent. Set solver.batch = false, or controller.exchange = 'synchronous'.")
     if solver.formulation != "condensed":
-        raise ConfigError(
+        return (
             "solver.batch = true solves the condensed local problems; set solver.formulation = "
             f"'condensed' (got {solver.formulation!r}) or solver.batch = false.")
     if solver.hessian not in BATCH_HESSIANS:
-        raise ConfigError(
-            f"solver.batch = true runs a quasi-Newton Hessian per robot ({list(BATCH_HESSIANS)});"
-            f" got solver.hessian = {solver.hessian!r}. Set solver.hessian = 'bfgs' or "
-            "solver.batch = false.")
+        return (
+            f"solver.batch = true runs one Hessian block per robot, one of "
+            f"{list(BATCH_HESSIANS)}; got solver.hessian = {solver.hessian!r}. Set "
+            "solver.hessian = 'bfgs' or solver.batch = false.")
     if solver.gradient != "analytic":
-        raise ConfigError(
+        return (
             "solver.batch = true needs solver.gradient = 'analytic' (forward differences of the "
             f"stacked problem would cost every robot's function per variable of all robots); got "
             f"{solver.gradient!r}. Set solver.gradient = 'analytic' or solver.batch = false.")
     if solver.max_time is not None:
-        raise ConfigError(
+        return (
             "solver.batch = true does not take solver.max_time (a time budget is per local "
             "solve, and a batch is several); give solver.max_iter for real-time mode, or set "
             "solver.batch = false.")
+    return None
 
 
 # ---------------------------------------------------------------------------- the Hessian
+class Handoff:
+    """The last block-diagonal matrix a batch's Hessian strategy made, with its blocks (an
+    (R, b, b) array): :class:`BlockQP` solves a QP whose matrix *is* that matrix with these
+    blocks instead of cutting them out of it again (any other matrix: cut out)."""
+
+    def __init__(self) -> None:
+        self.P: Optional[np.ndarray] = None
+        self.blocks: Optional[np.ndarray] = None
+
+    def give(self, P: np.ndarray, blocks: np.ndarray) -> None:
+        self.P, self.blocks = P, blocks
+
+    def blocks_of(self, P: Any) -> Optional[np.ndarray]:
+        """The blocks of ``P`` if it is the last matrix given, else None."""
+        return self.blocks if P is self.P and self.P is not None else None
+
+
 class BlockQuasiNewton(sqpkit.HessianStrategy):
     """Block-diagonal quasi-Newton Hessian (dense), one ``sqpkit.BFGS`` (or ``sqpkit.SR1``)
     matrix per block of consecutive variables (a robot's), for sqpkit's dense path.
@@ -113,8 +153,8 @@ class BlockQuasiNewton(sqpkit.HessianStrategy):
     exact = False
 
     def __init__(self, sizes: Sequence[int], kind: str = "bfgs"):
-        if kind not in BATCH_HESSIANS:
-            raise ValueError(f"kind={kind!r}; choose one of {list(BATCH_HESSIANS)}.")
+        if kind not in QUASI_NEWTON:
+            raise ValueError(f"kind={kind!r}; choose one of {list(QUASI_NEWTON)}.")
         self.sizes = tuple(int(b) for b in sizes)
         if not self.sizes or min(self.sizes) < 1:
             raise ValueError(f"sizes must be positive block sizes; got {sizes!r}.")
@@ -123,14 +163,32 @@ class BlockQuasiNewton(sqpkit.HessianStrategy):
         self.slices = [slice(int(e - b), int(e)) for b, e in zip(self.sizes, ends)]
         self.n = int(ends[-1])
         self.blocks: list[Any] = []
+        #: where the QP (BlockQP) finds the blocks of the matrix it is given
+        self.handoff = Handoff()
 
     def _new_block(self) -> Any:
         return sqpkit.BFGS() if self.kind == "bfgs" else sqpkit.SR1()
+
+    def __deepcopy__(self, memo: dict) -> "BlockQuasiNewton":
+        # sqpkit copies the strategy for every solve (sqpkit.hessian.make_hessian); the blocks
+        # of the last solve are rebuilt by initialize(), so they are not copied
+        new = type(self)(self.sizes, self.kind)
+        new.handoff = self.handoff
+        return new
+
+    @property
+    def stacked(self) -> bool:
+        """Whether the blocks are kept as one (R, b, b) array and updated together
+        (:class:`_StackedBFGS`: BFGS with blocks of one size), else one sqpkit matrix each."""
+        return self.kind == "bfgs" and len(set(self.sizes)) == 1
 
     def initialize(self, n: int, B0: Optional[np.ndarray] = None) -> None:
         if n != self.n:
             raise ValueError(f"BlockQuasiNewton has blocks for n = {self.n}; the problem has "
                              f"n = {n}.")
+        if self.stacked:
+            self.blocks = [_StackedBFGS(len(self.sizes), self.sizes[0], B0)]
+            return
         self.blocks = []
         for sl in self.slices:
             blk = self._new_block()
@@ -138,7 +196,17 @@ class BlockQuasiNewton(sqpkit.HessianStrategy):
             blk.initialize(sl.stop - sl.start, None if b0 is None or not b0.any() else b0)
             self.blocks.append(blk)
 
+    def block_matrices(self) -> Optional[np.ndarray]:
+        """The blocks as one (R, b, b) array (the stacked BFGS), else None."""
+        if self.stacked and self.blocks:
+            return self.blocks[0].B
+        return None
+
     def matrix(self, ev: Any, it: Any, lam: np.ndarray) -> Optional[np.ndarray]:
+        if self.stacked:
+            P = self.blocks[0].matrix()
+            self.handoff.give(P, self.blocks[0].B)
+            return P
         B = np.zeros((self.n, self.n))
         for sl, blk in zip(self.slices, self.blocks):
             Bk = blk.matrix(ev, it, lam)  # (restarts a diverged block itself)
@@ -152,6 +220,9 @@ class BlockQuasiNewton(sqpkit.HessianStrategy):
         # block's part is its robot's own)
         y = self.lagrangian_change(old, new, lam)
         s = new.x - old.x
+        if self.stacked:
+            self.blocks[0].update(s, y)
+            return
         for sl, blk in zip(self.slices, self.blocks):
             blk.update(s[sl], y[sl])
 
@@ -168,10 +239,172 @@ class BlockQuasiNewton(sqpkit.HessianStrategy):
     def warm_matrix(self) -> Optional[np.ndarray]:
         if not self.blocks:
             return None
+        if self.stacked:
+            return self.blocks[0].matrix()
         B = np.zeros((self.n, self.n))
         for sl, blk in zip(self.slices, self.blocks):
             B[sl, sl] = blk.B
         return B
+
+
+class _StackedBFGS(_Restarts):
+    """``R`` blocks of size ``b``, each the Powell-damped BFGS matrix of ``sqpkit.BFGS`` with
+    its rules (first-step scaling of a block started from the identity, damping, skipping, the
+    overflow guard, the divergence restart, the restarts of the line search), kept as one
+    (R, b, b) array and updated together: the arithmetic of ``sqpkit.BFGS.update`` per block,
+    in a few stacked products instead of a Python loop over the blocks."""
+
+    def __init__(self, R: int, b: int, B0: Optional[np.ndarray]):
+        self.R, self.b = R, b
+        self.damping = POWELL_DAMPING
+        self.B = np.empty((R, b, b))
+        self.first = np.ones(R, dtype=bool)
+        self.resets = np.zeros(R, dtype=int)
+        self.n_resets = 0
+        self._just_reset = False
+        self._short_steps = 0
+        self._eye = np.eye(b)
+        self._ar = np.arange(R)
+        self._di = np.arange(b)
+        if B0 is not None:
+            blocks = B0.reshape(R, b, R, b)[self._ar, :, self._ar, :]  # (R, b, b) copy
+            warm: np.ndarray = np.asarray(blocks.reshape(R, -1).any(axis=1))
+            self.B[warm] = blocks[warm]
+            self.first = ~warm
+        self.B[self.first] = self._eye
+
+    def matrix(self) -> np.ndarray:
+        """The block-diagonal matrix, dense (n, n); a diverged block starts again from the
+        identity first (``sqpkit.HessianApproximation.matrix``)."""
+        diag = self.B[:, self._di, self._di]
+        bad = ~(diag.max(axis=1) <= QN_DIVERGED)  # (NaN too)
+        if bad.any():
+            self.B[bad] = self._eye
+            self.first[bad] = True
+            self.resets[bad] += 1
+        R, b = self.R, self.b
+        out = np.zeros((R, b, R, b))
+        out[self._ar, :, self._ar, :] = self.B
+        return out.reshape(R * b, R * b)
+
+    def reset(self) -> None:
+        """Every block back to its floored diagonal (``sqpkit.HessianApproximation.reset``)."""
+        d = np.abs(self.B[:, self._di, self._di])
+        floor = np.maximum(RESET_FLOOR_REL * d.max(axis=1), RESET_FLOOR_ABS)
+        self.B[...] = 0.0
+        self.B[:, self._di, self._di] = np.maximum(d, floor[:, None])
+        self.resets += 1
+        self.n_resets = int(self.resets.min())
+
+    def expects_restart(self, alpha: float) -> bool:
+        return alpha < RESET_ALPHA and bool((self.resets == 0).any())
+
+    def update(self, s: np.ndarray, y: np.ndarray) -> None:
+        """``sqpkit.BFGS.update`` of every block with its part of ``s`` and ``y``."""
+        R, b = self.R, self.b
+        S, Y = s.reshape(R, b), y.reshape(R, b)
+        B = self.B
+        sy = np.einsum("kb,kb->k", S, Y)
+        f = self.first
+        if f.any():  # N&W eq. (6.20): the identity of a block rescaled before its first update
+            yy = np.einsum("kb,kb->k", Y, Y)
+            sc = f & (sy > 0) & (yy > 0)
+            if sc.any():
+                B[sc] = (yy[sc] / sy[sc])[:, None, None] * self._eye
+            self.first = np.zeros(R, dtype=bool)
+        BS = np.einsum("kij,kj->ki", B, S)
+        sBs = np.einsum("kb,kb->k", S, BS)
+        # (no np.errstate: every division and root below is of a positive number)
+        ok = np.isfinite(sBs) & np.isfinite(sy) & (sBs > TINY)
+        damp = ok & (sy < self.damping * sBs)
+        if damp.any():
+            theta = np.where(damp, (1.0 - self.damping) * sBs / np.where(damp, sBs - sy, 1.0),
+                             1.0)
+            Y = theta[:, None] * Y + (1.0 - theta)[:, None] * BS
+            sy = np.einsum("kb,kb->k", S, Y)
+        ok &= sy > TINY
+        if not ok.any():
+            return
+        BSn = BS / np.sqrt(np.where(ok, sBs, 1.0))[:, None]
+        Yn = Y / np.sqrt(np.where(ok, sy, 1.0))[:, None]
+        # |B_ij| <= max diag B: every updated entry stays finite (sqpkit.BFGS's guard)
+        ok &= np.isfinite(B[:, self._di, self._di].max(axis=1)
+                          + np.einsum("kb,kb->k", BSn, BSn) + np.einsum("kb,kb->k", Yn, Yn))
+        if ok.all():
+            B -= BSn[:, :, None] * BSn[:, None, :]
+            B += Yn[:, :, None] * Yn[:, None, :]
+        elif ok.any():
+            B[ok] += Yn[ok, :, None] * Yn[ok, None, :] - BSn[ok, :, None] * BSn[ok, None, :]
+
+
+class BlockHessian(sqpkit.HessianStrategy):
+    """Block-diagonal Hessian of the Lagrangian from the robots' own second derivatives: each
+    block the exact Hessian of its robot's Lagrangian (``'exact'``) or its Gauss-Newton matrix
+    (``'gauss-newton'``: no rollout or row curvature), each made positive definite on its own
+    by ``sqpkit.hessian.convexify`` (what sqpkit's ``hessian='exact'`` does to a robot's own
+    matrix), evaluated for all robots at once (:meth:`_Stacked.hess_blocks`), or robot by
+    robot with each problem's functions when the problems do not stack.
+
+    The strategy reads the problem of the current solve from ``holder.problem`` (a
+    :class:`BatchProblem`, set by :class:`BatchSolver` before each solve); it keeps no state
+    across iterations, so sqpkit's per-solve copy is the strategy itself.
+    """
+
+    exact = False  # (sqpkit's exact path would ask the stacked problem for its Hessian)
+
+    def __init__(self, holder: Any, kind: str = "exact"):
+        if kind not in ("exact", "gauss-newton"):
+            raise ValueError(f"kind={kind!r}; choose 'exact' or 'gauss-newton'.")
+        self.holder = holder
+        self.kind = kind
+        self.handoff = Handoff()
+
+    def __deepcopy__(self, memo: dict) -> "BlockHessian":
+        return self
+
+    def initialize(self, n: int, B0: Optional[np.ndarray] = None) -> None:
+        return None
+
+    def blocks(self, x: np.ndarray, lam: np.ndarray) -> np.ndarray:
+        """The robots' matrices at ``x``, ``lam`` before convexification, shape (R, b, b)."""
+        bp = self.holder.problem
+        exact = self.kind == "exact"
+        if bp.stacked is not None:
+            return bp.stacked.hess_blocks(x, lam, exact)
+        out = []
+        for lp, sl, rs in zip(bp.lps, bp.slices, bp.row_slices):
+            if not exact:
+                out.append(lp.cost.hess_gn(x[sl]))
+                continue
+            H = lp.cost.hess(x[sl])
+            if lp.collision is not None and lam[rs].any():
+                H = H + lp.collision.hess(x[sl], -lam[rs])
+            out.append(H)
+        return np.stack(out)
+
+    def matrix(self, ev: Any, it: Any, lam: np.ndarray) -> Optional[np.ndarray]:
+        Hs = self.blocks(it.x, lam)
+        if not np.isfinite(Hs).all():
+            return None
+        R, b = Hs.shape[0], Hs.shape[1]
+        Hs = Hs + Hs.transpose(0, 2, 1)
+        Hs *= 0.5
+        di = np.arange(b)
+        # convexify's test of every block at once (its Cholesky test with its shift delta);
+        # a block that fails it is modified by convexify itself
+        delta = np.maximum(CONVEXIFY_ABS, CONVEXIFY_REL * np.abs(Hs[:, di, di]).max(axis=1))
+        shifted = Hs.copy()
+        shifted[:, di, di] -= delta[:, None]
+        try:
+            np.linalg.cholesky(shifted)
+        except np.linalg.LinAlgError:
+            Hs = np.stack([convexify(H) for H in Hs])
+        out = np.zeros((R, b, R, b))
+        ar = np.arange(R)
+        out[ar, :, ar, :] = Hs
+        P = out.reshape(R * b, R * b)
+        self.handoff.give(P, Hs)
+        return P
 
 
 # ---------------------------------------------------------------------------- the QP
@@ -201,12 +434,19 @@ class BlockQP(sqpkit.QPBackend):
         self.row_slices: list[slice] = []
         self.n = self.m = 0
         self.whole = 0  # QPs solved whole (another shape: the elastic QP)
+        #: the Hessian strategy's last matrix and its blocks (set by BatchSolver)
+        self.handoff = Handoff()
 
     def set_blocks(self, slices: Sequence[slice], row_slices: Sequence[slice]) -> None:
         """The blocks of the next QPs: each block's variables and rows."""
         self.slices, self.row_slices = list(slices), list(row_slices)
         self.n = self.slices[-1].stop if self.slices else 0
         self.m = self.row_slices[-1].stop if self.row_slices else 0
+        # each block's entries of the stacked [bounds; rows] vectors (DAQP's order) and of the
+        # stacked result vectors (the block's variables, then its rows)
+        self._take = [np.r_[np.arange(sl.start, sl.stop), self.n + np.arange(rs.start, rs.stop)]
+                      for sl, rs in zip(self.slices, self.row_slices)]
+        self._sense = [np.zeros(t.size, dtype=np.intc) for t in self._take]
 
     def set_time_limit(self, seconds: Optional[float]) -> None:
         super().set_time_limit(seconds)
@@ -217,6 +457,8 @@ class BlockQP(sqpkit.QPBackend):
         if n != self.n or m != self.m or not self.slices:
             self.whole += 1
             return self.inner.solve(qp, x0, lam0, z0)
+        if isinstance(self.inner, DaqpBackend):
+            return self._solve_daqp(qp, lam0, z0)
         x, lam, z = np.empty(n), np.empty(m), np.empty(n)
         seconds = 0.0
         for sl, rs in zip(self.slices, self.row_slices):
@@ -234,6 +476,50 @@ class BlockQP(sqpkit.QPBackend):
             x[sl], lam[rs], z[sl] = ans.x, ans.lam, ans.z
         return QPAnswer(True, x=x, lam=lam, z=z, backend=self.name, solve_time=seconds)
 
+    def _solve_daqp(self, qp: Any, lam0: Any, z0: Any) -> Any:
+        """The blocks solved by ``daqp.solve`` itself, with the data, conventions and warm
+        start of sqpkit's DAQP backend (:class:`sqpkit.qp.daqp_.DaqpBackend`: two-sided rows,
+        bounds first, ``-lam_d`` the multipliers), without building a QP object per block."""
+        n, m = qp.n, qp.m
+        bu = np.minimum(qp.up, DAQP_INF)
+        bl = np.maximum(qp.lo, -DAQP_INF)
+        eq = qp.lo[n:] == qp.up[n:]
+        any_eq = bool(eq.any())
+        warm = lam0 is not None and z0 is not None and lam0.shape == (m,) and z0.shape == (n,)
+        dual = -np.concatenate((z0, lam0)) if warm else None
+        opts = self.inner.options
+        out = np.empty(n + m)  # [x; lam_d of the rows]
+        zd = np.empty(n)
+        P, C, q = qp.P, qp.C, qp.q
+        given = self.handoff.blocks_of(P)
+        t0 = time.perf_counter()
+        for i, (sl, rs) in enumerate(zip(self.slices, self.row_slices)):
+            b = sl.stop - sl.start
+            take = self._take[i]
+            sense = self._sense[i].copy()  # (DAQP may write its working set into it)
+            if any_eq:
+                sense[b:][eq[rs]] = SENSE_EQUALITY
+            kw = opts if dual is None else {**opts, "dual_start": dual[take]}
+            try:
+                H = np.ascontiguousarray(P[sl, sl]) if given is None else given[i]
+                xb, _, flag, info = daqp.solve(H, q[sl], np.ascontiguousarray(C[rs, sl]),
+                                               bu[take], bl[take], sense, **kw)
+            except Exception as err:  # noqa: BLE001 - a backend failure is a status
+                return QPAnswer(False, backend=self.name, solve_time=time.perf_counter() - t0,
+                                extras={"block": sl, "error": f"{type(err).__name__}: {err}"})
+            if flag <= 0:
+                return QPAnswer(False, backend=self.name, solve_time=time.perf_counter() - t0,
+                                extras={"block": sl, "exitflag": flag})
+            lam_d = info["lam"]
+            out[sl] = xb
+            zd[sl] = lam_d[:b]
+            out[n + rs.start:n + rs.stop] = lam_d[b:]
+        mult = np.empty(n + m)  # [z; lam], stacked as sqpkit's check of the answer reads it
+        np.negative(zd, out=mult[:n])
+        np.negative(out[n:], out=mult[n:])
+        return QPAnswer(True, x=out[:n], lam=mult[n:], z=mult[:n], backend=self.name,
+                        solve_time=time.perf_counter() - t0, stacked=mult)
+
 
 # ---------------------------------------------------------------------------- the problem
 class _Stacked:
@@ -243,6 +529,7 @@ class _Stacked:
     robots' consensus terms padded with zero weights to the largest count. Cached per ``x``."""
 
     def __init__(self, lps: Sequence[LocalProblem]):
+        from .cost import _lower, _qmax
         from .model import _mask
 
         self.R, self.Np, self.Ts = len(lps), lps[0].horizon, lps[0].Ts
@@ -259,23 +546,37 @@ class _Stacked:
             self.Wd[r, :t] = lp.cost._Wd
         self.Rd2 = 2.0 * np.stack([np.asarray(lp.cost._Rdiag) for lp in lps])[:, None, :]
         pen = [(r, lp.cost) for r, lp in enumerate(lps) if lp.cost.others is not None]
-        self.pr = np.concatenate([np.full(c.other_steps.size, r) for r, c in pen]) if pen \
-            else np.zeros(0, dtype=int)
-        self.pk = np.concatenate([c.other_steps for _, c in pen]) if pen else self.pr
-        self.poc = np.concatenate([c._oc for _, c in pen]) if pen else np.zeros(0, complex)
-        self.pds = np.concatenate([np.full(c.other_steps.size, c.d_safe) for _, c in pen]) \
-            if pen else np.zeros(0)
-        self.pw = np.concatenate([np.full(c.other_steps.size, c.penalty_weight)
-                                  for _, c in pen]) if pen else np.zeros(0)
+        if pen:
+            cnt = [c.other_steps.size for _, c in pen]
+            self.pr = np.repeat([r for r, _ in pen], cnt)
+            self.pk = np.concatenate([c.other_steps for _, c in pen])
+            self.poc = np.concatenate([c._oc for _, c in pen])
+            self.pds = np.repeat([c.d_safe for _, c in pen], cnt).astype(float)
+            self.pw = np.repeat([c.penalty_weight for _, c in pen], cnt).astype(float)
+        else:
+            self.pr = self.pk = np.zeros(0, dtype=int)
+            self.poc, self.pds, self.pw = np.zeros(0, complex), np.zeros(0), np.zeros(0)
         col = [(r, lp.collision) for r, lp in enumerate(lps) if lp.collision is not None]
-        self.cr = np.concatenate([np.full(c.m, r) for r, c in col]) if col \
-            else np.zeros(0, dtype=int)
-        self.ck = np.concatenate([c.steps for _, c in col]) if col else self.cr
-        self.coc = np.concatenate([c._oc for _, c in col]) if col else np.zeros(0, complex)
-        self.cds2 = np.concatenate([np.full(c.m, c._ds2) for _, c in col]) if col \
-            else np.zeros(0)
+        if col:
+            cnt = [c.m for _, c in col]
+            self.cr = np.repeat([r for r, _ in col], cnt)
+            self.ck = np.concatenate([c.steps for _, c in col])
+            self.coc = np.concatenate([c._oc for _, c in col])
+            self.cds2 = np.repeat([c._ds2 for _, c in col], cnt).astype(float)
+        else:
+            self.cr = self.ck = np.zeros(0, dtype=int)
+            self.coc, self.cds2 = np.zeros(0, complex), np.zeros(0)
         self.cM = _mask(self.Np)[self.ck]
         self.m = self.cr.size
+        # for the Hessians: Gauss-Newton weights 2 sum_terms W (R, K * 3), the effort's
+        # diagonal 2 R (R, n), the rollout's masks
+        self.wflat = 2.0 * self.Wd.sum(axis=1).reshape(self.R, -1)
+        self.hu = np.tile(self.Rd2[:, 0, :], (1, self.Np))
+        self._di = np.arange(self.n)
+        self.M = _mask(self.Np)
+        self.L = _lower(self.Np)
+        self.Q = _qmax(self.Np)
+        self._pen: Any = None
         self._key: Optional[bytes] = None
         self._g: Optional[np.ndarray] = None
 
@@ -295,18 +596,20 @@ class _Stacked:
             return
         R, Np, Ts = self.R, self.Np, self.Ts
         U = np.array(x, dtype=float).reshape(R, Np, 3)
-        th = np.empty((R, Np + 1))
+        X = np.empty((R, Np + 1, 3))  # (R, K, 3)
+        th = X[:, :, 2]
         th[:, 0] = 0.0
-        np.cumsum(U[:, :, 2], axis=1, out=th[:, 1:])
+        U[:, :, 2].cumsum(axis=1, out=th[:, 1:])
         th *= Ts
         th += self.X0[:, 2:3]
         E = np.exp(1j * th[:, :-1])
         E *= Ts
         z = np.empty((R, Np + 1), dtype=complex)
         z[:, 0] = 0.0
-        np.cumsum(E * (U[:, :, 0] + 1j * U[:, :, 1]), axis=1, out=z[:, 1:])
+        (E * (U[:, :, 0] + 1j * U[:, :, 1])).cumsum(axis=1, out=z[:, 1:])
         z += self.z0[:, None]
-        X = np.stack((z.real, z.imag, th), axis=-1)  # (R, K, 3)
+        X[:, :, 0] = z.real
+        X[:, :, 1] = z.imag
         e = X[:, None] - self.tgt  # (R, T, K, 3)
         h = e[..., 2]
         h += np.pi
@@ -316,17 +619,21 @@ class _Stacked:
         f = float(np.vdot(e, We)) + 0.5 * float(np.vdot(U * self.Rd2, U))
         gX = We.sum(axis=1)
         gX *= 2.0
+        pen = None
         if self.pr.size:  # the collision penalty
             d = z[self.pr, self.pk] - self.poc
             dist = np.abs(d)
             viol = np.maximum(self.pds - dist, 0.0)
             f += float((self.pw * viol) @ viol)
             act = viol > 0
-            if np.any(act):
-                g = (-2.0 * self.pw[act]) * viol[act] * (d[act] / dist[act])
+            if act.any():
+                nrm = d[act] / dist[act]
+                g = (-2.0 * self.pw[act]) * viol[act] * nrm
                 np.add.at(gX[:, :, 0], (self.pr[act], self.pk[act]), g.real)
                 np.add.at(gX[:, :, 1], (self.pr[act], self.pk[act]), g.imag)
-        self._U, self._E, self._z, self._f, self._gX = U, E, z, f, gX
+                # (robot, step, unit direction, (d_safe - r) / r, weight): for the Hessians
+                pen = (self.pr[act], self.pk[act], nrm, viol[act] / dist[act], self.pw[act])
+        self._U, self._E, self._z, self._f, self._gX, self._pen = U, E, z, f, gX, pen
         self._g = None
         self._key = key
 
@@ -343,7 +650,7 @@ class _Stacked:
             A[:, :, 0] = gp
             A[:, :, 1] = np.conj(gp) * z[:, 1:]
             A[:, :, 2] = gX[:, 1:, 2]
-            C = np.cumsum(A[:, ::-1], axis=1)[:, ::-1]
+            C = A[:, ::-1].cumsum(axis=1)[:, ::-1]
             cG = np.conj(C[:, :, 0])
             P = cG * E
             out = np.empty((self.R, self.Np, 3))
@@ -375,6 +682,74 @@ class _Stacked:
         J[np.arange(m), self.cr] = Jr.reshape(m, self.n)
         return J.reshape(m, self.R * self.n)
 
+    def _sensitivity(self) -> np.ndarray:
+        """``dX/dU`` of every robot, shape (R, K, 3, n) (:func:`dmpc.model._sensitivity`)."""
+        R, Np, Ts = self.R, self.Np, self.Ts
+        M, E, z = self.M, self._E, self._z
+        S = np.zeros((R, Np + 1, 3, Np, 3))
+        P = M * E[:, None, :]
+        S[:, :, 0, :, 0] = P.real
+        S[:, :, 1, :, 0] = P.imag
+        S[:, :, 0, :, 1] = -P.imag
+        S[:, :, 1, :, 1] = P.real
+        D = (z[:, :, None] - z[:, None, 1:]) * M
+        D *= 1j * Ts
+        S[:, :, 0, :, 2] = D.real
+        S[:, :, 1, :, 2] = D.imag
+        S[:, :, 2, :, 2] = Ts * M
+        return S.reshape(R, Np + 1, 3, self.n)
+
+    def hess_blocks(self, x: np.ndarray, lam: np.ndarray, exact: bool = True) -> np.ndarray:
+        """Every robot's Hessian of its Lagrangian at ``x`` with its row multipliers ``lam``
+        (sqpkit's convention: ``hess f - sum lam_i hess c_i``), shape (R, n, n): the formulas
+        of :meth:`dmpc.cost.LocalCost.hess` and :meth:`dmpc.cost.CollisionConstraint.hess`
+        (``exact``), or of :meth:`dmpc.cost.LocalCost.hess_gn` and no row curvature (Gauss-
+        Newton, ``exact=False``), on arrays with a leading robot axis."""
+        self._at(x)
+        R, Np, Ts, n = self.R, self.Np, self.Ts, self.n
+        S = self._sensitivity()
+        S2 = S.reshape(R, -1, n)
+        H = np.matmul(S2.transpose(0, 2, 1), self.wflat[:, :, None] * S2)  # Gauss-Newton
+        H[:, self._di, self._di] += self.hu
+        pen = self._pen
+        if pen is not None:
+            r, k, nrm, sv, w = pen
+            Sk = S[r, k]  # (a, 3, n)
+            Jr = nrm.real[:, None] * Sk[:, 0] + nrm.imag[:, None] * Sk[:, 1]
+            np.add.at(H, r, (2.0 * w)[:, None, None] * (Jr[:, :, None] * Jr[:, None, :]))
+            if exact:
+                Jt = -nrm.imag[:, None] * Sk[:, 0] + nrm.real[:, None] * Sk[:, 1]
+                np.add.at(H, r, (-2.0 * w * sv)[:, None, None] * (Jt[:, :, None] * Jt[:, None, :]))
+        if not exact:
+            return H
+        z, E = self._z, self._E
+        g = self._gX[:, 1:, 0] + 1j * self._gX[:, 1:, 1]  # (R, Np)
+        v = -lam if self.m else lam
+        rows = np.flatnonzero(v) if self.m else np.zeros(0, dtype=int)
+        if rows.size:  # rows' curvature with v = -lam: its rollout part joins the cost's
+            cr, ck, vr = self.cr[rows], self.ck[rows], v[rows]
+            g = g.copy()
+            np.add.at(g, (cr, ck - 1), (2.0 * vr) * (z[cr, ck] - self.coc[rows]))
+            Sp = S[cr, ck, :2, :]  # (a, 2, n)
+            np.add.at(H, cr, np.matmul(((2.0 * vr)[:, None, None] * Sp).transpose(0, 2, 1), Sp))
+        # the curvature of the rollout weighted by the position gradient (cost._rollout_curvature)
+        A = np.empty((R, Np, 2), dtype=complex)
+        A[:, :, 0] = g
+        A[:, :, 1] = np.conj(g) * z[:, 1:]
+        C = np.cumsum(A[:, ::-1], axis=1)[:, ::-1]
+        cG = np.conj(C[:, :, 0])
+        P = cG * E
+        om = (-Ts * Ts) * (C[:, :, 1] - cG * z[:, 1:]).real
+        Hc = np.zeros((R, Np, 3, Np, 3))
+        Hc[:, :, 0, :, 2] = (-Ts * P.imag)[:, :, None] * self.L
+        Hc[:, :, 1, :, 2] = (-Ts * P.real)[:, :, None] * self.L
+        Hc[:, :, 2, :, 2] = om[:, self.Q]
+        Hc2 = Hc.reshape(R, n, n)
+        Hc2[:, 2::3, 0::3] = Hc2[:, 0::3, 2::3].transpose(0, 2, 1)
+        Hc2[:, 2::3, 1::3] = Hc2[:, 1::3, 2::3].transpose(0, 2, 1)
+        H += Hc2
+        return H
+
 
 class BatchProblem:
     """The stacked NLP of several robots' local problems (see the module docstring).
@@ -400,8 +775,6 @@ class BatchProblem:
     """
 
     def __init__(self, lps: Sequence[LocalProblem], stacked: bool = True):
-        from scipy.optimize import Bounds
-
         self.lps = list(lps)
         sizes = [lp.n for lp in self.lps]
         ends = np.cumsum(sizes)
@@ -418,11 +791,17 @@ class BatchProblem:
         self.x0 = np.concatenate([lp.x0 for lp in self.lps])
         self.lb = np.concatenate([lp.lb for lp in self.lps])
         self.ub = np.concatenate([lp.ub for lp in self.lps])
+        # for the per-robot KKT test: max(1, |bound|) (1 where infinite), each row's robot
+        self._lb_scale, self._ub_scale = (np.where(np.isfinite(v), np.maximum(1.0, np.abs(v)),
+                                                   1.0) for v in (self.lb, self.ub))
+        self._row_owner = np.repeat(np.arange(len(self.lps)), rows)
+        self._equal = len(set(sizes)) == 1
+        self._starts = np.array([sl.start for sl in self.slices])
         cons = []
         if self.m:
             cons = [{"type": "ineq", "fun": self.cons, "jac": self.cons_jac}]
         self.problem = sqpkit.Problem(self.fun, self.n, jac=self.jac,
-                                      bounds=Bounds(self.lb, self.ub), constraints=cons)
+                                      bounds=_box(self.lb, self.ub), constraints=cons)
 
     def fun(self, x: np.ndarray) -> float:
         """Sum of the local costs."""
@@ -459,7 +838,42 @@ class BatchProblem:
     def robot_kkts(self, x: np.ndarray, lam: np.ndarray, z: np.ndarray) -> list:
         """Every robot's own KKT residuals (``sqpkit.KKTMeasure``) at the stacked point ``x``
         with the stacked multipliers ``lam`` (rows) and ``z`` (bounds): the functions are
-        evaluated once for all robots and each robot's part tested on its own."""
+        evaluated once for all robots and each robot's part measured on its own, by the
+        formulas of ``sqpkit.kkt_residuals`` (rows ``c >= 0``) reduced per robot over its
+        variables and its rows (:meth:`robot_kkts_each` is the same one robot at a time)."""
+        g = self.jac(x)
+        R = len(self.lps)
+        r = g - z
+        dlo, dup = self.lb - x, self.ub - x
+        slack = np.where(z > 0.0, dlo, dup)
+        slack[np.isinf(slack)] = 1.0
+        comp = self._per_robot(np.abs(slack * z))
+        stat = self._per_robot(np.abs(r if not self.m else r - self.cons_jac(x).T @ lam))
+        worst = np.maximum(self._per_robot(dlo), self._per_robot(-dup))
+        rel_lo, rel_up = dlo / self._lb_scale, dup / self._ub_scale
+        rel = np.maximum(self._per_robot(rel_lo), self._per_robot(-rel_up))
+        if self.m:  # rows c >= 0: lower side 0 (scale 1), no upper side
+            c = self.cons(x)
+            own = self._row_owner
+            cslack = np.where(lam > 0.0, -c, 1.0)  # (an upper-side multiplier: counted whole)
+            np.maximum.at(comp, own, np.abs(cslack * lam))
+            np.maximum.at(worst, own, -c)
+            np.maximum.at(rel, own, -c)
+        worst = np.maximum(worst, 0.0)
+        rel = np.where(worst == 0.0, 0.0, np.maximum(rel, 0.0))
+        scale = np.maximum(1.0, self._per_robot(np.abs(g)))
+        return [sqpkit.KKTMeasure(float(stat[i]), float(worst[i]), float(rel[i]),
+                                  float(comp[i]), float(scale[i]), float(stat[i] / scale[i]),
+                                  float(comp[i] / scale[i])) for i in range(R)]
+
+    def _per_robot(self, v: np.ndarray) -> np.ndarray:
+        """The largest entry of each robot's variables in ``v`` (shape (n,)), shape (R,)."""
+        if self._equal:
+            return v.reshape(len(self.lps), -1).max(axis=1)
+        return np.maximum.reduceat(v, self._starts)
+
+    def robot_kkts_each(self, x: np.ndarray, lam: np.ndarray, z: np.ndarray) -> list:
+        """:meth:`robot_kkts` by ``sqpkit.kkt_residuals`` on each robot's own part."""
         g = self.jac(x)
         c = self.cons(x) if self.m else np.zeros(0)
         J = self.cons_jac(x) if self.m else np.zeros((0, self.n))
@@ -523,8 +937,13 @@ class BatchSolver:
         self.cfg = cfg
         self.sizes = tuple(sizes)
         self.tol = s.tol
-        self.hessian = BlockQuasiNewton(self.sizes, s.hessian)
+        #: the problem of the current batched solve (read by a BlockHessian)
+        self.problem: Optional[BatchProblem] = None
+        self.hessian: BlockQuasiNewton | BlockHessian = (
+            BlockQuasiNewton(self.sizes, s.hessian) if s.hessian in QUASI_NEWTON
+            else BlockHessian(self, s.hessian))
         self.qp = BlockQP(s.qp_solver)
+        self.qp.handoff = self.hessian.handoff
         self.sqp = sqpkit.SQP(qp_solver=self.qp, hessian=self.hessian, tol=s.tol,
                               max_iter=s.max_iter)
         self.constraint_tol = self.sqp.options.constraint_tol
@@ -541,7 +960,8 @@ class BatchSolver:
         its initial guess, or the identity start with ``quasi_newton_init = 'identity'``),
         multipliers where their size fits its rows (else zeros), bound multipliers and step."""
         n = sum(lp.n for lp in lps)
-        B = np.zeros((n, n))
+        qn = isinstance(self.hessian, BlockQuasiNewton)  # (a BlockHessian takes no matrix)
+        B = np.zeros((n, n)) if qn else None
         lam, z, d = [], [], []
         o = 0
         for lp, p in zip(lps, prev):
@@ -549,8 +969,10 @@ class BatchSolver:
             o += lp.n
             st = getattr(p, "state", None) if p is not None else None
             m = lp.collision.m if lp.collision is not None else 0
-            Bi = st.sized("B", (lp.n, lp.n)) if st is not None else None
-            if Bi is not None:
+            Bi = st.sized("B", (lp.n, lp.n)) if st is not None and qn else None
+            if B is None:
+                pass
+            elif Bi is not None:
                 B[sl, sl] = Bi
             elif self.quasi_newton_init == "gauss-newton":
                 B[sl, sl] = lp.cost.hess_gn(lp.x0)
@@ -581,7 +1003,7 @@ class BatchSolver:
         self.batches += 1
         self.last_time = None
         try:
-            bp = BatchProblem(lps)
+            bp = self.problem = BatchProblem(lps)
             self.qp.set_blocks(bp.slices, bp.row_slices)
             res = self.sqp.solve(bp.problem, bp.x0, warm_start=self.warm_start(lps, prev))
             self.last_time = dict(res.time)

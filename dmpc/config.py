@@ -495,14 +495,19 @@ class SolverConfig(_Section):
         ``'condensed'`` (default: the inputs are the variables, states by the rollout) or
         ``'shooting'`` (multiple shooting, :mod:`dmpc.shooting`: states as variables, eq. (14)
         as sparse equality constraints; needs ``hessian='exact'`` and ``gradient='analytic'``).
-    batch : bool
+    batch : bool or None
         Solve the robots' local problems of one step together as one batched NLP
         (:mod:`dmpc.batch`: stacked variables, summed objective, block-diagonal Jacobian and
-        quasi-Newton Hessian, each robot's part checked by its own KKT test and solved again on
-        its own when it fails it, counted). Needs ``controller.exchange = 'synchronous'`` (the
+        Hessian, each robot's part checked by its own KKT test and solved again on its own
+        when it fails it, counted). It needs ``controller.exchange = 'synchronous'`` (the
         problems of one step are independent only then), ``formulation = 'condensed'``,
-        ``hessian`` ``'bfgs'`` or ``'sr1'``, ``gradient = 'analytic'`` and no ``max_time``.
-        Default False: one solve per robot.
+        ``hessian`` one of ``'bfgs'``, ``'sr1'``, ``'gauss-newton'``, ``'exact'``,
+        ``gradient = 'analytic'`` and no ``max_time``. ``None`` (default, also written
+        ``'auto'``): the in-process simulation (:class:`dmpc.Simulation`, ``dmpc run``)
+        batches whenever these hold, it has more than one robot and its local solvers are
+        dmpc's own (no ``solver_factory``); otherwise, and in a robot process of the
+        distributed mode, each robot solves alone. ``True``: batch (an error where it cannot);
+        ``False``: one solve per robot.
     """
 
     qp_solver: Optional[str] = None
@@ -514,7 +519,7 @@ class SolverConfig(_Section):
     quasi_newton_init: str = "gauss-newton"
     real_time: bool = False
     formulation: str = "condensed"
-    batch: bool = False
+    batch: Optional[bool] = None
     _section = "solver"
 
     def __post_init__(self) -> None:
@@ -536,8 +541,11 @@ class SolverConfig(_Section):
                 "solver.formulation='shooting' runs the exact sparse Hessian with analytic "
                 f"derivatives; set solver.hessian='exact' and solver.gradient='analytic' (got "
                 f"hessian={self.hessian!r}, gradient={self.gradient!r}).")
-        if not isinstance(self.batch, bool):
-            raise ConfigError(f"solver.batch must be true or false; got {self.batch!r}.")
+        if self.batch == "auto":
+            object.__setattr__(self, "batch", None)
+        if self.batch is not None and not isinstance(self.batch, bool):
+            raise ConfigError(f"solver.batch must be true, false or 'auto'; got "
+                              f"{self.batch!r}.")
 
 
 _SECTIONS: dict[str, type] = {

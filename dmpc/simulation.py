@@ -42,7 +42,7 @@ from typing import Any, Callable, Optional
 import numpy as np
 
 from .config import ScenarioConfig
-from .batch import BatchSolver
+from .batch import BatchSolver, batch_obstacle
 from .controller import LocalSolver, RobotController, make_local_solver
 from .formation import Formation
 from .impairments import ImpairmentModel, Impairments
@@ -301,6 +301,7 @@ class Simulation:
         self.reference = cfg.reference.build()
         self.keep_predictions = keep_predictions
         self._factory = solver_factory or (lambda i, c: make_local_solver(c))
+        self._own_solvers = solver_factory is None
         self.leader = self.graph.leader
         M, Np, Ts = cfg.n_robots, cfg.horizon, cfg.Ts
         self.initial_states = self._initial_states()
@@ -325,9 +326,21 @@ class Simulation:
                     "solve(local_problem, warm_start) method (see dmpc.controller.LocalSolver).")
             self.controllers.append(RobotController(i, cfg, solver, U0, avoid=avoid))
         self.batch: Optional[BatchSolver] = None
-        if cfg.solver.batch:  # one batched solve per step (the robots' solvers: fallback)
+        if self.batched:  # one batched solve per step (the robots' solvers: fallback)
             self.batch = BatchSolver(cfg, [3 * cfg.horizon] * cfg.n_robots)
         self._ran = False
+
+    @property
+    def batched(self) -> bool:
+        """Whether the local problems of a step are solved as one batch (``solver.batch``:
+        true; or None, the default, when the settings allow a batch
+        (:func:`dmpc.batch.batch_obstacle`), there is more than one robot and the local
+        solvers are dmpc's own)."""
+        cfg = self.cfg
+        if cfg.solver.batch is not None:
+            return bool(cfg.solver.batch)
+        return (self._own_solvers and cfg.n_robots > 1
+                and batch_obstacle(cfg.solver, cfg.controller.exchange) is None)
 
     def _initial_states(self) -> np.ndarray:
         cfg = self.cfg

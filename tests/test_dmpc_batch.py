@@ -36,8 +36,8 @@ def _step0_problems(cfg):
 def test_batched_closed_loop_matches_per_robot(collision):
     cfg = dmpc.load_scenario("circle", duration=6.0, metrics_skip=1.0,
                              **{"controller.collision": collision})
-    per_robot = dmpc.run(cfg)
-    batched = dmpc.run(cfg.replace(**{"solver.batch": True}))
+    per_robot = dmpc.run(cfg.replace(**{"solver.batch": False}))
+    batched = dmpc.run(cfg)  # (the default: batched)
     assert batched.metrics["failures"] == per_robot.metrics["failures"] == 0
     assert abs(_rms(batched) / _rms(per_robot) - 1.0) < 0.03
     assert batched.metrics["min_distance"] > cfg.d_safe
@@ -167,22 +167,33 @@ def test_block_qp_solves_a_separable_qp_like_the_whole_qp():
     assert blocks.solve(elastic).found and blocks.whole == 1  # another shape: solved whole
 
 
-def test_batch_default_off_and_options_checked():
+def test_batch_default_auto_and_options_checked():
     cfg = dmpc.load_scenario("circle")
-    assert cfg.solver.batch is False and dmpc.Simulation(cfg).batch is None
+    # the default: the simulation batches where it can, a robot solves alone where it cannot
+    assert cfg.solver.batch is None and dmpc.Simulation(cfg).batch is not None
+    assert cfg.replace(**{"solver.batch": "auto"}).solver.batch is None
+    assert dmpc.Simulation(cfg.replace(**{"solver.batch": False})).batch is None
+    for change in ({"controller.exchange": "gauss-seidel"}, {"solver.gradient": "fd"},
+                   {"solver.max_time": 0.01}):
+        assert dmpc.Simulation(cfg.replace(**change)).batch is None, change
+    # (the user's own local solvers are what they asked for: solved per robot)
+    sim = dmpc.Simulation(cfg, solver_factory=lambda i, c: dmpc.make_local_solver(c))
+    assert sim.batch is None
     with pytest.raises(ConfigError, match=r"solver\.batch = true needs controller\.exchange = "
                        r"'synchronous'.*Set solver\.batch = false, or controller\.exchange"):
         cfg.replace(**{"solver.batch": True, "controller.exchange": "gauss-seidel"})
-    with pytest.raises(ConfigError, match=r"solver\.batch must be true or false"):
+    with pytest.raises(ConfigError, match=r"solver\.batch must be true, false or 'auto'"):
         cfg.replace(**{"solver.batch": "yes"})
-    with pytest.raises(ConfigError, match=r"solver\.hessian = 'exact'.*solver\.batch = false"):
-        cfg.replace(**{"solver.batch": True, "solver.hessian": "exact"})
+    with pytest.raises(ConfigError, match=r"solver\.formulation = 'condensed'"):
+        cfg.replace(**{"solver.batch": True, "solver.formulation": "shooting",
+                       "solver.hessian": "exact"})
     with pytest.raises(ConfigError, match=r"solver\.gradient = 'analytic'"):
         cfg.replace(**{"solver.batch": True, "solver.gradient": "fd"})
     with pytest.raises(ConfigError, match=r"solver\.max_time"):
         cfg.replace(**{"solver.batch": True, "solver.max_time": 0.01})
-    ok = cfg.replace(**{"solver.batch": True, "solver.hessian": "sr1"})
-    assert ok.solver.batch
+    for hess in ("sr1", "gauss-newton", "exact"):
+        ok = cfg.replace(**{"solver.batch": True, "solver.hessian": hess})
+        assert ok.solver.batch and dmpc.Simulation(ok).batch is not None
 
 
 def _crowded_problems(collision):
@@ -266,3 +277,143 @@ def test_batched_crossing_keeps_d_safe_and_converges(noise):
     assert r.metrics["min_distance"] >= cfg.d_safe
     assert r.metrics["failures"] == 0
     assert r.formation_error[-1].max() < (0.1 if noise else 1e-3)
+
+
+class _It:
+    def __init__(self, x, g, m=0):
+        self.x, self.g, self.J = x, g, np.zeros((m, x.size))
+
+
+def test_stacked_block_bfgs_is_each_robots_own_bfgs():
+    """Blocks of one size (the robots'): one (R, b, b) array updated together, with every rule
+    of sqpkit.BFGS per block (warm start, identity start and its first-step scaling, Powell
+    damping, skipping), over several updates."""
+    rng = np.random.default_rng(np.random.SeedSequence(151))
+    R, b = 4, 6
+    n = R * b
+    hq = BlockQuasiNewton([b] * R)
+    assert hq.stacked
+    B0 = np.zeros((n, n))
+    own = []
+    for r, sl in enumerate(hq.slices):
+        q = sqpkit.BFGS()
+        if r != 1:  # robot 2: no warm matrix (the scaled identity start)
+            A = rng.standard_normal((b, b))
+            B0[sl, sl] = A @ A.T + b * np.eye(b)
+            q.initialize(b, B0[sl, sl])
+        else:
+            q.initialize(b)
+        own.append(q)
+    hq.initialize(n, B0)
+    what = set()
+    x, g = rng.standard_normal(n), rng.standard_normal(n)
+    for k in range(6):
+        s = 0.3 * rng.standard_normal(n)
+        y = rng.standard_normal(n)
+        y[hq.slices[2]] *= -1.0 if k % 2 else 1.0  # negative curvature now and then: damped
+        y[hq.slices[3]] = 0.0 if k == 3 else y[hq.slices[3]]
+        s[hq.slices[3]] = 0.0 if k == 3 else s[hq.slices[3]]  # a zero step: skipped
+        hq.update_from(_It(x, g), _It(x + s, g + y), np.zeros(0))
+        x, g = x + s, g + y
+        for sl, q in zip(hq.slices, own):
+            what.add(q.update(s[sl], y[sl]))
+    assert {"updated", "damped", "skipped"} <= what
+    B = hq.matrix(None, None, np.zeros(0))
+    for sl, q in zip(hq.slices, own):
+        np.testing.assert_allclose(B[sl, sl], q.B, rtol=1e-10, atol=1e-10)
+    assert not B[hq.slices[0], hq.slices[1]].any()
+    np.testing.assert_array_equal(hq.warm_matrix(), B)
+    # the restarts of the line search reset every block to its floored diagonal
+    assert hq.restart_after_failed_search(False)
+    B = hq.matrix(None, None, np.zeros(0))
+    for sl, q in zip(hq.slices, own):
+        q.reset()
+        np.testing.assert_allclose(B[sl, sl], q.B, rtol=1e-12)
+    # a diverged block starts again from the identity, the others are kept
+    hq.blocks[0].B[2] *= 1e30
+    B2 = hq.matrix(None, None, np.zeros(0))
+    np.testing.assert_array_equal(B2[hq.slices[2], hq.slices[2]], np.eye(b))
+    np.testing.assert_array_equal(B2[hq.slices[0], hq.slices[0]], B[hq.slices[0], hq.slices[0]])
+    # sqpkit copies the strategy per solve: a fresh one, the previous blocks not copied
+    import copy
+
+    fresh = copy.deepcopy(hq)
+    assert fresh.blocks == [] and fresh.sizes == hq.sizes
+
+
+@pytest.mark.parametrize("collision", ["constraint", "penalty"])
+def test_robot_kkts_are_sqpkits_test_of_each_robot(collision):
+    """The per-robot KKT test vectorised over the robots equals sqpkit.kkt_residuals of each
+    robot's own part, infeasible points, rows and multipliers of both signs included."""
+    bp = BatchProblem(_crowded_problems(collision))
+    rng = np.random.default_rng(np.random.SeedSequence(152))
+    holds = set()
+    for trial in range(6):
+        x = np.clip(bp.x0 + 0.2 * rng.standard_normal(bp.n), bp.lb, bp.ub)
+        if trial % 2:  # bounds violated, by every robot but the first
+            x[bp.slices[1].start:] = bp.lb[bp.slices[1].start:] - 0.3
+        lam = rng.standard_normal(bp.m) * (rng.random(bp.m) < 0.5) * 10.0 ** -trial
+        z = rng.standard_normal(bp.n) * (rng.random(bp.n) < 0.3) * 10.0 ** -trial
+        if trial == 5:
+            x, lam, z = np.clip(bp.x0, bp.lb, bp.ub), np.zeros(bp.m), np.zeros(bp.n)
+        fast, each = bp.robot_kkts(x, lam, z), bp.robot_kkts_each(x, lam, z)
+        for a, b in zip(fast, each):
+            np.testing.assert_allclose(np.array(a), np.array(b), rtol=1e-12, atol=1e-15)
+            assert a.holds(1e-6, 1e-8) == b.holds(1e-6, 1e-8)
+            holds.add(a.feasibility > 0)
+    assert True in holds  # (infeasible points tested)
+
+
+@pytest.mark.parametrize("collision", ["constraint", "penalty"])
+def test_stacked_hessians_are_the_robots_own(collision):
+    """hess_blocks: each robot's exact Hessian of its Lagrangian (LocalCost.hess minus the
+    rows' curvature weighted by its multipliers) and its Gauss-Newton matrix."""
+    lps = _crowded_problems(collision)
+    bp = BatchProblem(lps)
+    rng = np.random.default_rng(np.random.SeedSequence(153))
+    for _ in range(3):
+        x = np.clip(bp.x0 + 0.1 * rng.standard_normal(bp.n), bp.lb, bp.ub)
+        lam = np.abs(rng.standard_normal(bp.m))
+        exact, gn = bp.stacked.hess_blocks(x, lam), bp.stacked.hess_blocks(x, lam, exact=False)
+        for i, (lp, sl, rs) in enumerate(zip(lps, bp.slices, bp.row_slices)):
+            H = lp.cost.hess(x[sl])
+            if lp.collision is not None:
+                H = H - lp.collision.hess(x[sl], lam[rs])
+            np.testing.assert_allclose(exact[i], H, rtol=1e-10, atol=1e-10)
+            np.testing.assert_allclose(gn[i], lp.cost.hess_gn(x[sl]), rtol=1e-10, atol=1e-10)
+        if collision == "penalty":
+            assert bp.stacked._pen is not None  # active penalty terms (their curvature)
+
+
+def test_block_hessian_convexifies_each_block_as_sqpkit_does():
+    from dmpc.batch import BlockHessian
+    from sqpkit.hessian import convexify
+
+    lps = _crowded_problems("constraint")
+    bp = BatchProblem(lps)
+
+    class Holder:
+        problem = bp
+
+    h = BlockHessian(Holder())
+    x = bp.x0.copy()
+    lam = np.zeros(bp.m)
+    raw = h.blocks(x, lam)
+    raw[1] -= 2.0 * np.abs(np.linalg.eigvalsh(raw[1])).max() * np.eye(raw.shape[1])  # indefinite
+    h.blocks = lambda x, lam: raw  # type: ignore[method-assign]
+    B = h.matrix(None, _It(x, np.zeros(bp.n)), lam)
+    for i, sl in enumerate(bp.slices):
+        np.testing.assert_allclose(B[sl, sl], convexify(raw[i]), rtol=1e-12, atol=1e-12)
+        assert np.linalg.eigvalsh(B[sl, sl]).min() > 0
+    assert not B[bp.slices[0], bp.slices[1]].any()
+
+
+@pytest.mark.parametrize("hessian", ["exact", "gauss-newton"])
+def test_batched_newton_and_gauss_newton_match_per_robot(hessian):
+    cfg = dmpc.load_scenario("circle", duration=6.0, metrics_skip=1.0,
+                             **{"solver.hessian": hessian})
+    per_robot = dmpc.run(cfg.replace(**{"solver.batch": False}))
+    batched = dmpc.run(cfg)
+    assert batched.batch_fallback is not None and not batched.batch_fallback.any()
+    assert batched.metrics["failures"] == per_robot.metrics["failures"] == 0
+    assert abs(_rms(batched) / _rms(per_robot) - 1.0) < 0.03

@@ -80,7 +80,8 @@ def test_lockstep_equals_in_process_and_survives_garbage(cfg, tmp_path):
     finally:
         stop.set()
         t.join(5)
-    ref = dmpc.run(cfg)
+    # (each robot process solves its own problem: the in-process run of one solve per robot)
+    ref = dmpc.run(cfg.replace(**{"solver.batch": False}))
     assert _sha(res) == _sha(ref)
     assert np.array_equal(res.applied_inputs, ref.applied_inputs)
     c = res.metrics["comms"]
@@ -97,7 +98,7 @@ def test_impaired_lockstep_equals_impaired_in_process(cfg):
     imp = Impairments(delay=0.1, jitter=0.15, loss=0.3, link_down=("1:3:0.5:1.0",))
     procs: list = []
     res = run_fleet(cfg, None, CommsOptions(), imp, procs_out=procs)
-    ref = dmpc.run(cfg, impairments=imp)
+    ref = dmpc.run(cfg.replace(**{"solver.batch": False}), impairments=imp)
     assert _sha(res) == _sha(ref)
     assert np.array_equal(res.message_age, ref.message_age, equal_nan=True)
     assert _gone([p.pid for p in procs])
