@@ -86,7 +86,8 @@ def cost_per_step(scenario: str, repeats: int, duration: float | None = None) ->
     out: dict = {"in-process": [], "zenoh": [], "latency_p50_ms": [], "latency_p95_ms": [],
                  "equal": []}
     for r in range(repeats):
-        ref = dmpc.run(cfg)
+        # (the robot processes solve alone: the in-process run with one solve per robot)
+        ref = dmpc.run(cfg.replace(**{"solver.batch": False}))
         out["in-process"].append(ref.wall_time / cfg.steps)
         res = run_fleet(cfg, None, CommsOptions(), Impairments(), plots=False)
         out["zenoh"].append(res.wall_time / cfg.steps)

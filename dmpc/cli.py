@@ -75,9 +75,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--real-time", action="store_true",
                    help="apply budget-limited solves (with --max-iter / --max-time), as in the "
                         "real-time iteration")
-    r.add_argument("--batch", action="store_true",
-                   help="solve the robots' local problems of each step together as one batched "
-                        "SQP (solver.batch; synchronous exchange, in-process)")
+    r.add_argument("--batch", action=argparse.BooleanOptionalAction, default=None,
+                   help="--batch: solve the robots' local problems of each step together as one "
+                        "batched SQP, an error where it cannot run; --no-batch: one solve per "
+                        "robot (solver.batch; default: batched wherever the settings allow it)")
     r.add_argument("--no-noise", action="store_true", help="switch the Gaussian noise off")
     r.add_argument("--seed", type=int, help="seed of the run's SeedSequence")
     r.add_argument("--out", type=Path, default=Path("results"), metavar="DIR",
@@ -125,8 +126,8 @@ def configs_from_args(args: argparse.Namespace) -> list[ScenarioConfig]:
         changes["noise.enabled"] = False
     if getattr(args, "real_time", False):
         changes["solver.real_time"] = True
-    if getattr(args, "batch", False):
-        changes["solver.batch"] = True
+    if getattr(args, "batch", None) is not None:
+        changes["solver.batch"] = args.batch
     for opt, key in (("qp_solver", "solver.qp_solver"), ("hessian", "solver.hessian"),
                      ("gradient", "solver.gradient"), ("max_iter", "solver.max_iter"),
                      ("tol", "solver.tol"), ("max_time", "solver.max_time"),

@@ -335,10 +335,10 @@ def test_targets_quick_study_holds_every_family_on_both_formulations(tmp_path):
     runs = json.loads(out.with_suffix(".json").read_text())
     assert len(runs) == 2 * 6
     by = {k: v[0] for k, v in runs.items()}
-    ref = by["constraint: sqpkit default: DAQP, BFGS, warm"]
-    # the batched sqpkit (solver.batch) runs on both formulations, every robot's part accounted
-    from bench.study_targets import BATCHED
+    from bench.study_targets import BASE, BATCHED
 
+    ref = by[f"constraint: {BASE[0][0]}"]  # sqpkit per robot (solver.batch = false)
+    # the batched sqpkit (solver.batch) runs on both formulations, every robot's part accounted
     for form in ("constraint", "penalty"):
         assert by[f"{form}: {BATCHED[0]}"]["batch_solved_again"] is not None
     assert ref["batch_solved_again"] is None

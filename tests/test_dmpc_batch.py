@@ -245,6 +245,10 @@ def test_cli_batch_flag_and_its_errors(capsys):
     args = cli.build_parser().parse_args(["run", "--scenario", "circle", "--batch"])
     (cfg,) = cli.configs_from_args(args)
     assert cfg.solver.batch is True
+    args = cli.build_parser().parse_args(["run", "--scenario", "circle", "--no-batch"])
+    assert cli.configs_from_args(args)[0].solver.batch is False
+    args = cli.build_parser().parse_args(["run", "--scenario", "circle"])
+    assert cli.configs_from_args(args)[0].solver.batch in (None, "auto")
     code = cli.main(["run", "--scenario", "circle", "--batch", "--exchange", "gauss-seidel",
                      "--no-plots", "--no-progress", "--duration", "0.2"])
     assert code == 2
