@@ -36,11 +36,16 @@ if TYPE_CHECKING:
     from .problem import Problem
     from .state import Iterate
 
-__all__ = ["LBFGS", "CompactBFGS", "LBFGS_MEMORY", "limited_memory_strategy"]
+__all__ = ["LBFGS", "CompactBFGS", "LBFGS_MEMORY", "LBFGS_MAX_ITER", "limited_memory_strategy",
+           "max_iter"]
 
 #: Pairs kept (N&W 2006, section 7.2: "values of m between 3 and 20" are typical; 10 is the
 #: default of L-BFGS-B, Zhu, Byrd, Lu & Nocedal 1997, and of scipy's L-BFGS-B ``maxcor``).
 LBFGS_MEMORY = 10
+#: The iteration budget of ``max_iter=None`` on the limited-memory path (IPOPT's default
+#: ``max_iter``; SciPy's L-BFGS-B allows 15 000): measured on ``sqpkit.testing.cutest``, the
+#: L-BFGS runs that converge take up to ~850 iterations there (GENROSE 493, FLETCHCR 852).
+LBFGS_MAX_ITER = 3000
 
 
 class CompactBFGS:
@@ -320,6 +325,16 @@ def limited_memory_strategy(spec: Any, opt: SQPOptions, problem: Problem,
             f"takes only bounds; this problem has {len(problem.blocks)} constraint blocks. Use "
             "hessian='bfgs' with limited_memory=False, or the sparse path (sparse=True).")
     return chosen
+
+
+def max_iter(opt: SQPOptions, limited: bool) -> int:
+    """The iteration budget of a solve: ``opt.max_iter``, or when None, :data:`LBFGS_MAX_ITER`
+    on the limited-memory path (``limited``) and ``DEFAULT_MAX_ITER`` elsewhere."""
+    from .options import DEFAULT_MAX_ITER
+
+    if opt.max_iter is not None:
+        return int(opt.max_iter)
+    return LBFGS_MAX_ITER if limited else DEFAULT_MAX_ITER
 
 
 def start(ev: Evaluator, kkt: KKT) -> Iterate:

@@ -16,7 +16,7 @@ import numpy as np
 
 from .exceptions import InvalidOptionError
 
-__all__ = ["SQPOptions", "InvalidOptionError", "INFINITE_BOUND"]
+__all__ = ["SQPOptions", "InvalidOptionError", "INFINITE_BOUND", "DEFAULT_MAX_ITER"]
 
 #: Bounds of at least this magnitude are infinite (IPOPT's ``nlp_lower_bound_inf`` /
 #: ``nlp_upper_bound_inf`` default, -1e19 / 1e19): such values are "no bound" in the data of
@@ -28,6 +28,8 @@ SPARSE_AUTO_MIN_N = 500
 
 #: Options renamed since an earlier release: old name -> new name.
 RENAMED = {"ftol": "stall_ftol"}
+#: The iteration budget of ``max_iter=None`` on the dense and sparse paths.
+DEFAULT_MAX_ITER = 200
 
 
 def _is_real(v: Any) -> bool:
@@ -44,8 +46,11 @@ class SQPOptions:
         Scaled stationarity and complementarity tolerance of the KKT test.
     constraint_tol : float
         Feasibility tolerance, on the violation relative to ``max(1, |bound|)``.
-    max_iter : int
-        Iteration budget per solve.
+    max_iter : int or None
+        Iteration budget per solve. None (the default): :data:`DEFAULT_MAX_ITER` (200), or
+        :data:`sqpkit.lbfgs.LBFGS_MAX_ITER` (3000, IPOPT's default budget) on the
+        limited-memory path, whose iterations are cheap and many (L-BFGS needs several hundred
+        on the middle-size CUTEst problems of ``sqpkit.testing.cutest``).
     max_time : float or None
         Wall-clock budget per solve in [s]. No iteration starts that would, at the mean length
         of the iterations so far, end after it; inside an iteration, each QP solve gets at most
@@ -114,7 +119,7 @@ class SQPOptions:
 
     tol: float = 1e-6
     constraint_tol: float = 1e-8
-    max_iter: int = 200
+    max_iter: int | None = None
     max_time: float | None = None
     stall_ftol: float = 1e-13
     stall_iter: int = 3
@@ -148,6 +153,8 @@ class SQPOptions:
         for name, least in (("max_iter", 0), ("stall_iter", 1), ("max_trials", 1),
                             ("lbfgs_memory", 1)):
             v = getattr(self, name)
+            if name == "max_iter" and v is None:
+                continue
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < least:
                 raise InvalidOptionError(f"option {name}={v!r} must be an integer >= {least}.")
         for name in ("max_time", "qp_time_limit", "finite_diff_rel_step"):

@@ -174,12 +174,13 @@ class _Solve:
                 + ", ".join(problem.missing_hessians())
                 + ". Give them, or use hessian='bfgs'."
             )
-        self.term = Termination(self.opt, ev, self.kkt, sqp.clock, t0)
         self.report.ev = ev
         lm = lbfgs.limited_memory_strategy(  # (L-BFGS path; a B of another size is ignored)
             sqp.hessian, self.opt, problem,
             warm.sized("B", (problem.n, problem.n)) if warm is not None else None,
             sqp._qp_explicit)
+        self.term = Termination(self.opt, ev, self.kkt, sqp.clock, t0,
+                                lbfgs.max_iter(self.opt, lm is not None))
         it = self._path(sqp, exact) if lm is None else lbfgs.start(ev, self.kkt)
         hessian = lm or make_hessian(sqp.hessian, sparse=ev.sparse)
         if isinstance(hessian, BlockBFGS):

@@ -25,7 +25,7 @@ from .exceptions import ProblemDefinitionError
 from .kkt import KKT, KKTMeasure, _amax
 from .linesearch import LineSearchResult
 from .multipliers import better_multipliers
-from .options import SQPOptions
+from .options import DEFAULT_MAX_ITER, SQPOptions
 from .qp.step import ELASTIC_WEIGHT_MAX, Step
 from .result import Status
 from .state import Iterate, SolverState
@@ -74,10 +74,14 @@ class Termination:
         ``clock() -> seconds``, for ``max_time`` (``time.perf_counter`` unless injected).
     t0 : float
         The clock at the start of the solve.
+    max_iter : int, optional
+        The iteration budget (the path's, see :func:`sqpkit.lbfgs.max_iter`); default
+        ``opt.max_iter``, or ``DEFAULT_MAX_ITER`` when that is None.
     """
 
     def __init__(self, opt: SQPOptions, ev: Evaluator, kkt: KKT,
-                 clock: Callable[[], float] = time.perf_counter, t0: float | None = None):
+                 clock: Callable[[], float] = time.perf_counter, t0: float | None = None,
+                 max_iter: int | None = None):
         self.opt, self.ev, self.kkt, self.clock = opt, ev, kkt, clock
         self.t0 = clock() if t0 is None else t0
         self.t_loop = self.t0
@@ -85,7 +89,9 @@ class Termination:
         self._best_optimality = np.inf
         self._infeasible = 0  # consecutive iterations with the elastic QP's evidence
         # (read every iteration: taken from the options once)
-        self._tol, self._ctol, self._max_iter = opt.tol, opt.constraint_tol, opt.max_iter
+        self._tol, self._ctol = opt.tol, opt.constraint_tol
+        self._max_iter = max_iter if max_iter is not None else \
+            opt.max_iter if opt.max_iter is not None else DEFAULT_MAX_ITER
         self._nearly_feasible = max(opt.constraint_tol, NEARLY_FEASIBLE)
         self._x_norm_of: Iterate | None = None
         self._x_norm_value = 0.0

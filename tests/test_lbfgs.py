@@ -183,14 +183,31 @@ def test_sqp_solves_bounded_rosenbrock_on_the_limited_memory_path():
     L-BFGS-B 396, SLSQP 437, sqpkit's dense BFGS 449)."""
     n = 120
     x0 = np.full(n, -0.5)
-    r = sqpkit.minimize(rosen, x0, jac=rosen_der, options={"max_iter": 1000},
-                        bounds=Bounds(np.full(n, -2.0), np.full(n, 0.8)))
-    assert r.status is sqpkit.Status.SUCCESS
+    box = Bounds(np.full(n, -2.0), np.full(n, 0.8))
+    r = sqpkit.minimize(rosen, x0, jac=rosen_der, bounds=box)  # the path's budget (3000)
+    assert r.status is sqpkit.Status.SUCCESS and r.nit > 200
     assert set(r.qp_solvers) == {"lbfgs-box"}
     assert r.kkt.scaled_stationarity <= 1e-6
     # the optimum (L-BFGS-B and the dense path agree to 1e-10): the upper bound 0.8 active
     assert r.fun == pytest.approx(114.88967254354, rel=1e-9)
     assert np.all(r.x <= 0.8) and r.x[0] == pytest.approx(0.8, abs=1e-8)
+
+
+def test_iteration_budget_follows_the_path():
+    from sqpkit.lbfgs import LBFGS_MAX_ITER
+    from sqpkit.options import DEFAULT_MAX_ITER
+
+    n = 120
+    x0 = np.full(n, -0.5)
+    box = Bounds(np.full(n, -2.0), np.full(n, 0.8))
+    assert sqpkit.SQPOptions().max_iter is None and DEFAULT_MAX_ITER == 200
+    assert LBFGS_MAX_ITER == 3000
+    # an explicit budget holds on the limited-memory path ...
+    r = sqpkit.minimize(rosen, x0, jac=rosen_der, bounds=box, options={"max_iter": 200})
+    assert r.status is sqpkit.Status.MAX_ITER and r.nit == 200
+    # ... and the dense path's default is 200 (this problem needs ~450 dense BFGS iterations)
+    r = sqpkit.minimize(rosen, x0, jac=rosen_der, bounds=box, options={"limited_memory": False})
+    assert r.status is sqpkit.Status.MAX_ITER and r.nit == DEFAULT_MAX_ITER
 
 
 def test_size_rule_and_override():
