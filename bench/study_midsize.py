@@ -8,13 +8,16 @@ Peers, each as an expert would run it (tolerances stated in the result file):
   ``hess`` and the constraints' ``hess(x, v)``); ``sqpkit-bfgs``: the same call without them
   (sqpkit's quasi-Newton default: dense BFGS, L-BFGS for bound/unconstrained problems with
   n >= 100, the partitioned BFGS on the sparse path). Both with sqpkit's *default* options
-  (``max_iter`` 200, ``tol`` 1e-6, ``constraint_tol`` 1e-8, ``sparse='auto'``); only
+  (``max_iter`` 200, 3000 on the limited-memory path, ``tol`` 1e-6, ``constraint_tol`` 1e-8,
+  ``sparse='auto'``); only
   ``max_time`` is set (the run's time-out less 5 s) so that a run that would be killed
   returns its iterate and status instead;
 * ``ipopt``: IPOPT (MUMPS) through CasADi on a CasADi SX graph of the *same* formulation
   (``CutestProblem.casadi_nlp``), so IPOPT gets exact Hessians by AD (a CasADi ``Callback``
   over the NumPy functions would leave IPOPT with limited-memory Hessians only, not how an
-  expert runs IPOPT); ``tol`` 1e-8, ``max_iter`` 3000;
+  expert runs IPOPT); ``tol`` 1e-8, ``max_iter`` 3000; ``ipopt-lbfgs``: the same with
+  ``hessian_approximation = limited-memory``, IPOPT as it runs when given no Hessian, the peer
+  of ``sqpkit-bfgs``;
 * ``slsqp``: SciPy's SLSQP (gradients and Jacobians given; ``ftol`` 1e-10, ``maxiter`` 3000)
   up to ``--slsqp-max-n``;
 * ``trust-constr``: SciPy's trust-constr with the exact sparse Hessians (``gtol`` 1e-8,
@@ -53,7 +56,11 @@ from . import study
 
 ROOT = study.REPO_ROOT
 
-PEERS = ("sqpkit-exact", "sqpkit-bfgs", "ipopt", "slsqp", "trust-constr")
+PEERS = ("sqpkit-exact", "sqpkit-bfgs", "ipopt", "ipopt-lbfgs", "slsqp", "trust-constr")
+#: The IPOPT configuration each sqpkit mode is held against: the exact Hessian against IPOPT's
+#: exact Hessian, the quasi-Newton default (no Hessian given) against IPOPT's limited-memory
+#: quasi-Newton, which is what IPOPT does when it is given no Hessian.
+IPOPT_PEER = {"sqpkit-exact": "ipopt", "sqpkit-bfgs": "ipopt-lbfgs"}
 #: The --quick run: three tiny problems (one per kind), in-process.
 QUICK = {"ARWHEAD": 12, "BDEXP": 12, "HAGER1": 10}
 SOLVED_FTOL = 1e-6
@@ -161,9 +168,11 @@ def worker(spec: dict[str, Any]) -> dict[str, Any]:
     peer = spec["peer"]
     if peer in ("sqpkit-exact", "sqpkit-bfgs"):
         out = _sqpkit(p, peer == "sqpkit-exact", spec["max_time"])
-    elif peer in ("ipopt", "ref"):
-        out = _ipopt(p, 1e-12 if peer == "ref" else 1e-8, spec["max_iter"],
-                     {"ipopt.bound_relax_factor": 0.0} if peer == "ref" else {})
+    elif peer in ("ipopt", "ref", "ipopt-lbfgs"):
+        extra: dict[str, Any] = {"ipopt.bound_relax_factor": 0.0} if peer == "ref" else {}
+        if peer == "ipopt-lbfgs":  # IPOPT given no Hessian: its L-BFGS (6 pairs, its default)
+            extra["ipopt.hessian_approximation"] = "limited-memory"
+        out = _ipopt(p, 1e-12 if peer == "ref" else 1e-8, spec["max_iter"], extra)
     elif peer in ("slsqp", "trust-constr"):
         out = _scipy(p, "SLSQP" if peer == "slsqp" else "trust-constr", spec["max_iter"])
     else:
@@ -332,10 +341,12 @@ def summarise(runs: list[dict[str, Any]], refs: dict[str, dict[str, Any]],
                 f"{_fmt(r0.get('nit'), '')} | {_fmt(r0.get('nfev'), '')} | "
                 f"{_fmt(statistics.median(times) if times else None)} | {_fmt(err, '.1e')} | "
                 f"{_fmt(r0.get('maxcv'), '.0e')} |")
-    lines += ["", "## sqpkit fails where IPOPT solves", ""]
+    lines += ["", "## sqpkit fails where IPOPT solves", "",
+              "(sqpkit-exact against IPOPT with the exact Hessian, sqpkit-bfgs against IPOPT's "
+              "limited-memory quasi-Newton where it ran, else its exact Hessian)", ""]
     for name in refs:
-        ip = groups.get((name, "ipopt"), [{}])[0]
         for p in ("sqpkit-exact", "sqpkit-bfgs"):
+            ip = (groups.get((name, IPOPT_PEER[p])) or groups.get((name, "ipopt")) or [{}])[0]
             r = groups.get((name, p), [None])[0]
             if r is not None and ip.get("solved") and not r.get("solved"):
                 lines.append(f"- {name} ({p}): {r.get('status')}, {r.get('nit')} iterations, "
@@ -360,9 +371,11 @@ def notes(args: argparse.Namespace, done: int) -> list[str]:
         "(wall time of the solve only; IPOPT's `nlpsol` construction excluded); each run a "
         f"fresh process{' (in-process: --quick)' if args.inprocess else ''}, time-out "
         f"{args.timeout:.0f} s; a failed run is not repeated.",
-        f"**Settings:** sqpkit default options (max_iter 200, tol 1e-6, constraint_tol 1e-8, "
+        f"**Settings:** sqpkit default options (max_iter: 200, 3000 on the limited-memory path; "
+        f"tol 1e-6, constraint_tol 1e-8, "
         f"sparse 'auto'; max_time {args.timeout - 5:.0f} s); IPOPT tol 1e-8, max_iter "
-        f"{args.max_iter}, MUMPS, exact Hessian (CasADi AD of the same formulation); SLSQP ftol "
+        f"{args.max_iter}, MUMPS, exact Hessian (CasADi AD of the same formulation), and "
+        f"`ipopt-lbfgs` with `hessian_approximation = limited-memory`; SLSQP ftol "
         f"1e-10, maxiter {args.max_iter}, up to n = {args.slsqp_max_n}; trust-constr gtol 1e-8, "
         f"xtol 1e-12, maxiter {args.max_iter}, exact sparse Hessians.",
     ]
