@@ -30,12 +30,14 @@ from typing import Any, Optional
 import numpy as np
 import scipy.sparse as sp
 
+from sqpkit.hessian import HessianStrategy
+
 from .config import FORMULATIONS
 from .model import wrap_angle
 from .problem import LocalProblem
 
 __all__ = ["ShootingProblem", "ShootingPatterns", "shooting_problem", "ShootingLocalSolver",
-           "FORMULATIONS"]
+           "ShootingHessian", "convexify_blocks", "FORMULATIONS"]
 
 _TWO_PI = 2.0 * np.pi
 #: QP backends of the shooting form by preference when none is named (ours, measured per
@@ -101,6 +103,30 @@ class ShootingPatterns:
         self.dyn_hess = _Layout(np.concatenate([th, th, self.iu[kk, 0], th, self.iu[kk, 1]]),
                                 np.concatenate([th, self.iu[kk, 0], th, self.iu[kk, 1], th]),
                                 (n, n), "csc")
+        # the Hessian of the Lagrangian is block diagonal in the stage blocks [x(k), u(k)]
+        # (z[6k-3:6k+3]; 3 x 3 at both ends): kept as (Np + 1, 6, 6) blocks, see hess_blocks
+        # (layouts by the blocks' pattern: block_layout)
+        self._block_layouts: dict[bytes, tuple[_Layout, np.ndarray]] = {}
+
+    def block_layout(self, mask: np.ndarray) -> tuple[_Layout, np.ndarray]:
+        """The layout of the stage blocks' entries where the (6, 6) ``mask`` is set (built on
+        first use, then kept), see :meth:`_block_layout`."""
+        key = mask.tobytes()
+        lay = self._block_layouts.get(key)
+        if lay is None:
+            lay = self._block_layouts[key] = self._block_layout(mask)
+        return lay
+
+    def _block_layout(self, mask: np.ndarray) -> tuple[_Layout, np.ndarray]:
+        """The CSC layout of the (Np + 1, 6, 6) stage blocks' entries where ``mask`` is set
+        (the padding of the end blocks left out) and their flat indices into the blocks."""
+        Np = self.Np
+        k, i, j = np.nonzero(np.broadcast_to(mask, (Np + 1, 6, 6)))
+        real = ((k > 0) | (i >= 3)) & ((k > 0) | (j >= 3)) & ((k < Np) | (i < 3)) & \
+            ((k < Np) | (j < 3))
+        k, i, j = k[real], i[real], j[real]
+        return (_Layout(6 * k - 3 + i, 6 * k - 3 + j, (self.n, self.n), "csc"),
+                36 * k + 6 * i + j)
 
 
 class ShootingProblem:
@@ -158,6 +184,7 @@ class ShootingProblem:
         self.penalty = lp.collision_mode == "penalty" and self.col_steps.size > 0
         self.d_safe = float(lp.d_safe)
         self.w_pen = float(lp.cost.penalty_weight)
+        self._mask: Optional[np.ndarray] = None
         self._col_cols = np.stack([self.ix[self.col_steps - 1, 0],
                                    self.ix[self.col_steps - 1, 1]], axis=1)  # (m, 2)
 
@@ -234,6 +261,66 @@ class ShootingProblem:
                                      shape=(self.n, self.n))
         return pt.cost_hess.matrix(self._cost_hess_values)
 
+    def lagrangian_blocks(self, z: Any, lam: Any) -> np.ndarray:
+        """The Hessian of the Lagrangian ``hess f - sum_i lam_i hess c_i`` (sqpkit's sign
+        convention; ``lam`` stacks the dynamics rows, then the collision rows) as its stage
+        blocks, shape (Np + 1, 6, 6): block k is ``[x(k), u(k)]`` = ``z[6k-3:6k+3]`` (block 0
+        holds u(0) in ``[3:, 3:]``, block Np holds x(Np) in ``[:3, :3]``; the rest is zero).
+        The matrix is block diagonal in them: every term couples a state only with itself or
+        with the input of its own stage."""
+        Np = self.Np
+        lam = np.asarray(lam, dtype=float)
+        Hb = np.zeros((Np + 1, 6, 6))
+        Hb[:Np, 3:, 3:] = self.R2
+        Hb[1:, :3, :3] = self.Wsum2
+        U, X = self.split(z)
+        if self.penalty:
+            d, dist, viol = self._pen_terms(X)
+            act = viol > 0
+            if np.any(act):
+                nv = d[act] / dist[act, None]
+                sc = viol[act] / dist[act]
+                nn = nv[:, :, None] * nv[:, None, :]
+                blk = 2.0 * self.w_pen * (nn - sc[:, None, None] * (np.eye(2) - nn))
+                np.add.at(Hb[:, :2, :2], self.col_steps[act], blk)
+        if Np > 1:  # the dynamics (v = -lam): theta_k with itself, vx_k and vy_k, k >= 1
+            V = lam[:self.m_dyn].reshape(Np, 3)[1:]
+            c, s = self._trig(X)
+            c, s, u0, u1 = c[1:], s[1:], U[1:, 0], U[1:, 1]
+            Ts = self.Ts
+            Hb[1:Np, 2, 2] -= Ts * (V[:, 0] * (c * u0 - s * u1) + V[:, 1] * (s * u0 + c * u1))
+            t0 = Ts * (V[:, 1] * c - V[:, 0] * s)
+            t1 = -Ts * (V[:, 0] * c + V[:, 1] * s)
+            Hb[1:Np, 2, 3] = Hb[1:Np, 3, 2] = t0
+            Hb[1:Np, 2, 4] = Hb[1:Np, 4, 2] = t1
+        if self.m_col:  # -lam_i 2 I on each collision row's position
+            v2 = -2.0 * lam[self.m_dyn:self.m_dyn + self.m_col]
+            np.add.at(Hb[:, 0, 0], self.col_steps, v2)
+            np.add.at(Hb[:, 1, 1], self.col_steps, v2)
+        return Hb
+
+    def block_mask(self) -> np.ndarray:
+        """The (6, 6) pattern of the stage blocks: every entry the Lagrangian can have here
+        (the weights' nonzeros, the dynamics' theta_k with vx_k and vy_k, the positions'
+        diagonal and, with the penalty, their coupling), whatever the point and multipliers."""
+        mask = np.eye(6, dtype=bool)
+        mask[3:, 3:] |= self.R2 != 0
+        mask[:3, :3] |= np.any(self.Wsum2 != 0, axis=0)
+        mask[2, 3:5] = mask[3:5, 2] = True
+        if self.penalty:
+            mask[0, 1] = mask[1, 0] = True
+        return mask | mask.T
+
+    def block_matrix(self, Hb: np.ndarray, full: bool = False) -> sp.csc_matrix:
+        """The CSC matrix of stage blocks ``Hb`` (:meth:`lagrangian_blocks`) on a fixed
+        pattern: :meth:`block_mask`'s (explicit zeros kept, so the pattern does not change with
+        the point or the multipliers), or whole 6 x 6 blocks when ``full``."""
+        if self._mask is None:
+            self._mask = self.block_mask()
+        lay, flat = self.patterns.block_layout(np.ones((6, 6), dtype=bool) if full
+                                               else self._mask)
+        return lay.matrix(Hb.reshape(-1)[flat])
+
     # dynamics -------------------------------------------------------------
     def _trig(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         th = X[:-1, 2]
@@ -291,9 +378,9 @@ class ShootingProblem:
         """Jacobian of :meth:`collision` (two nonzeros a row), ``csr_matrix``."""
         _, X = self.split(z)
         d = 2.0 * (X[self.col_steps, :2] - self.col_pos)
-        r = np.repeat(np.arange(self.m_col), 2)
-        return sp.csr_matrix((d.ravel(), (r, self._col_cols.ravel())),
-                             shape=(self.m_col, self.n))
+        # (two entries a row, in increasing column order: the CSR arrays directly)
+        return sp.csr_matrix((d.ravel(), self._col_cols.ravel(),
+                              np.arange(0, 2 * self.m_col + 1, 2)), shape=(self.m_col, self.n))
 
     def collision_hess(self, z: Any, v: Any) -> sp.csc_matrix:
         """``sum_i v_i hess(collision_i)`` = ``2 v_i`` on each row's position diagonal."""
@@ -372,6 +459,78 @@ class ShootingProblem:
         return {"x": z, "f": f, "g": ca.vertcat(*g)}, args
 
 
+def convexify_blocks(Hb: np.ndarray) -> tuple[np.ndarray, bool]:
+    """sqpkit's convexification of a dense Hessian (:func:`sqpkit.hessian.convexify`: the
+    absolute-value eigenvalue modification, eigenvalues below ``delta = max(CONVEXIFY_ABS,
+    CONVEXIFY_REL max|eig|)`` replaced by ``max(|eig|, delta)``) applied to the block diagonal
+    matrix of the stage blocks ``Hb`` (:meth:`ShootingProblem.lagrangian_blocks`): its
+    eigenvalues are the blocks', so this is the same modification of the whole matrix, done in
+    one batched eigendecomposition of 6 x 6 blocks. Returns the blocks (symmetrised, unchanged
+    where already positive definite beyond ``delta``) and whether any was modified."""
+    from sqpkit.hessian import CONVEXIFY_ABS, CONVEXIFY_REL
+
+    H = 0.5 * (Hb + Hb.transpose(0, 2, 1))
+    # the end blocks' padding: the largest diagonal entry (an eigenvalue in range, decoupled)
+    scale = float(np.abs(np.diagonal(H, axis1=1, axis2=2)).max())
+    H[0, :3, :3] = H[-1, 3:, 3:] = (scale if scale > 0 else 1.0) * np.eye(3)
+    # positive definite beyond delta: one batched Cholesky factorisation (as convexify's test)
+    delta = max(CONVEXIFY_ABS, CONVEXIFY_REL * scale)
+    try:
+        np.linalg.cholesky(H - delta * np.eye(6))
+        return H, False
+    except np.linalg.LinAlgError:
+        pass
+    w = np.linalg.eigvalsh(H)
+    delta = max(CONVEXIFY_ABS, CONVEXIFY_REL * float(np.abs(w).max()))
+    bad = w.min(axis=1) <= delta
+    if not bad.any():
+        return H, False
+    wb, V = np.linalg.eigh(H[bad])
+    H[bad] = (V * np.maximum(np.abs(wb), delta)[:, None, :]) @ V.transpose(0, 2, 1)
+    return H, True
+
+
+class ShootingHessian(HessianStrategy):
+    """The exact Hessian of the Lagrangian of a :class:`ShootingProblem`, assembled from its
+    stage blocks (:meth:`ShootingProblem.lagrangian_blocks`) on a fixed sparsity pattern and
+    convexified block by block (:func:`convexify_blocks`), for ``sqpkit.SQP(hessian=...)``.
+
+    sqpkit's generic sparse route (the sum of the user's sparse Hessians, then an LU
+    factorisation as positive-definiteness test) builds and factorises a matrix this one
+    assembles with one batched 6 x 6 eigenvalue computation; and its pattern changes with the
+    multipliers (a zero block is dropped), which makes the QP backend set up afresh, where this
+    one's pattern is the same at every iteration and every control step. ``problem`` is the
+    shooting problem being solved (set by :class:`ShootingLocalSolver` before each solve; the
+    strategy keeps nothing else, so sqpkit's per-solve copy shares it)."""
+
+    exact = True
+
+    def __init__(self) -> None:
+        self.problem: Optional[ShootingProblem] = None
+        self.sqpkit_problem: Any = None
+        self.n_modified = 0
+
+    def __deepcopy__(self, memo: dict) -> ShootingHessian:
+        return self  # (no state of its own; the problem is shared, not copied)
+
+    def initialize(self, n: int, B0: Any = None) -> None:
+        sh = self.problem
+        if sh is None or sh.n != n:
+            raise ValueError("ShootingHessian.problem must be the ShootingProblem being solved")
+
+    def matrix(self, ev: Any, it: Any, lam: np.ndarray) -> Any:
+        sh = self.problem
+        if sh is None or ev.problem is not self.sqpkit_problem:
+            raise ValueError("ShootingHessian.problem is not the problem being solved")
+        Hb = sh.lagrangian_blocks(it.x, lam)
+        ev.nhev += 1
+        if not np.isfinite(Hb).all():
+            return None
+        H, modified = convexify_blocks(Hb)
+        self.n_modified += modified
+        return sh.block_matrix(H, full=modified)
+
+
 def shooting_problem(lp: LocalProblem,
                      patterns: Optional[ShootingPatterns] = None) -> ShootingProblem:
     """The multiple-shooting form of the condensed local problem ``lp`` (``patterns``: the
@@ -380,14 +539,47 @@ def shooting_problem(lp: LocalProblem,
 
 
 class _InputsResult:
-    """A shooting solve seen as a condensed one: ``x`` is the inputs; the rest is sqpkit's."""
+    """A shooting solve seen as a condensed one: ``x`` is the inputs; the rest is sqpkit's
+    (``shooting`` is the :class:`ShootingProblem` solved, for the next warm start)."""
 
-    def __init__(self, raw: Any, x: np.ndarray):
+    def __init__(self, raw: Any, x: np.ndarray, shooting: Optional[ShootingProblem] = None):
         self.raw = raw
         self.x = x
+        self.shooting = shooting
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self.raw, name)
+
+
+def shifted_warm_start(sh: ShootingProblem, previous: Any) -> Any:
+    """A ``sqpkit.WarmStart`` for ``sh`` from the previous control step's shooting solve
+    (``previous``: the :class:`ShootingLocalSolver` result), its multipliers shifted by one
+    stage as the controller shifts the plan: stage k of the new horizon is stage k + 1 of the
+    old one (the last stage repeated); a collision row takes the multiplier of the old row of
+    the same robot one step later (0 for a new row). None when there is nothing to shift."""
+    import sqpkit
+
+    old = getattr(previous, "shooting", None)
+    raw = getattr(previous, "raw", None)
+    state = getattr(raw, "state", None) if raw is not None else None
+    if old is None or state is None or old.Np != sh.Np or state.lam is None or state.z is None \
+            or state.lam.shape != (old.m_dyn + old.m_col,) or state.z.shape != (old.n,):
+        return None
+    Np = sh.Np
+    L = state.lam[:old.m_dyn].reshape(Np, 3)
+    lam = np.zeros(sh.m_dyn + sh.m_col)
+    lam[:sh.m_dyn - 3] = L[1:].ravel()
+    lam[sh.m_dyn - 3:sh.m_dyn] = L[-1]
+    if sh.m_col and old.m_col:
+        key_old = old.lp.collision_robots * (Np + 2) + old.col_steps
+        key_new = sh.lp.collision_robots * (Np + 2) + sh.col_steps + 1
+        order = np.argsort(key_old, kind="stable")
+        pos = np.minimum(np.searchsorted(key_old[order], key_new), key_old.size - 1)
+        hit = key_old[order][pos] == key_new
+        lam[sh.m_dyn:][hit] = state.lam[old.m_dyn:][order[pos[hit]]]
+    Z = state.z.reshape(Np, 6)
+    z = np.concatenate([Z[1:], Z[-1:]]).ravel()
+    return sqpkit.WarmStart(lam=lam, z=z)
 
 
 class ShootingLocalSolver:
@@ -396,10 +588,13 @@ class ShootingLocalSolver:
     The controller hands it the condensed :class:`LocalProblem`; it builds the shooting form,
     solves it, and returns a result whose ``x`` is the input sequence (3 Np) and whose other
     fields (``success``, ``status``, ``nit``, ``maxcv`` ...) are sqpkit's.  The previous
-    shooting result warm-starts the next solve (multipliers, when the sizes agree).  The
-    sparsity patterns are built once per horizon (:class:`ShootingPatterns`), not per step, and
-    the QPs keep one pattern from step to step, which a backend with structure reuse (PIQP's
-    ``update``, :mod:`sqpkit.qp.piqp_`) exploits.
+    shooting result warm-starts the next solve with its multipliers shifted by one stage
+    (:func:`shifted_warm_start`; the primal guess is the controller's shifted plan and its
+    rollout).  The sparsity patterns are built once per horizon (:class:`ShootingPatterns`),
+    not per step; the QP's Hessian is the exact one assembled on a fixed pattern
+    (:class:`ShootingHessian`), so the QPs keep one pattern from iteration to iteration and
+    from step to step (while the collision rows stay the same), which a backend with structure
+    reuse (PIQP's ``update``, :mod:`sqpkit.qp.piqp_`) exploits.
 
     Parameters
     ----------
@@ -410,7 +605,7 @@ class ShootingLocalSolver:
         As for :class:`dmpc.controller.SqpkitLocalSolver`.
     options : dict, optional
         Further ``sqpkit.SQP`` options (``sparse`` defaults to True: the form is sparse at
-        every horizon).
+        every horizon; ``hessian`` defaults to a :class:`ShootingHessian`).
     """
 
     def __init__(self, qp_solver: Optional[str] = None, tol: float = 1e-6, max_iter: int = 100,
@@ -420,9 +615,10 @@ class ShootingLocalSolver:
         if qp_solver is None:
             have = sqpkit.available_backends()
             qp_solver = next((b for b in SHOOTING_QP_ORDER if b in have), None)
-        opts = {"sparse": True, **(options or {})}
+        self.hessian = ShootingHessian()
+        opts = {"sparse": True, "hessian": self.hessian, **(options or {})}
         opts.update(tol=tol, max_iter=max_iter, max_time=max_time)
-        self.sqp = sqpkit.SQP(qp_solver=qp_solver, hessian="exact", **opts)
+        self.sqp = sqpkit.SQP(qp_solver=qp_solver, **opts)
         self._patterns: dict[int, ShootingPatterns] = {}
 
     def patterns(self, Np: int) -> ShootingPatterns:
@@ -435,8 +631,7 @@ class ShootingLocalSolver:
     def solve(self, lp: LocalProblem, warm_start: Any = None) -> Any:
         """Solve the shooting form of ``lp`` from the shifted plan and its rollout."""
         sh = shooting_problem(lp, self.patterns(lp.horizon))
-        raw_warm = getattr(warm_start, "raw", None)
-        if raw_warm is not None and np.shape(raw_warm.x) != (sh.n,):
-            raw_warm = None
-        raw = self.sqp.solve(sh.sqpkit_problem(), sh.x0, warm_start=raw_warm)
-        return _InputsResult(raw, sh.inputs(raw.x))
+        problem = sh.sqpkit_problem()
+        self.hessian.problem, self.hessian.sqpkit_problem = sh, problem
+        raw = self.sqp.solve(problem, sh.x0, warm_start=shifted_warm_start(sh, warm_start))
+        return _InputsResult(raw, sh.inputs(raw.x), sh)
