@@ -21,7 +21,8 @@ import numpy as np
 
 from ..kkt import _amax, _amin, complementarity
 
-__all__ = ["QPData", "QPAnswer", "QPBackend", "acceptable", "check_answer"]
+__all__ = ["QPData", "QPAnswer", "QPBackend", "acceptable", "check_answer", "gather_map",
+           "same_pattern", "pattern_key"]
 
 
 @dataclass(init=False)
@@ -196,3 +197,33 @@ def acceptable(qp: QPData, ans: QPAnswer, tol: float) -> bool:
     ms = 1.0 + max(float(np.abs(z).max()), float(np.abs(lam).max(initial=0.0)))
     ds = 1.0 + float(np.abs(np.concatenate((qp.q, qp.P @ x, qp.C.T @ lam, z))).max())
     return prim <= tol * xs and dual <= tol * ds and comp <= tol * ms * xs
+
+
+def gather_map(parts: list[Any], derive: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple]:
+    """How a matrix derived from the sparse matrices ``parts`` by selecting, stacking or
+    transposing their entries (``derive(*parts')``, never summing two) takes its data from them:
+    the derived matrix's CSC ``(perm, indices, indptr, shape)``, its data being
+    ``np.concatenate([M.data for M in parts])[perm]`` (sorted indices).
+
+    The structure-reusing backends compute it once per pattern, after which each QP's matrix
+    is one gather (no sparse slicing, no sort); entries are tagged, so explicit zeros are kept.
+    """
+    import scipy.sparse as sp
+
+    tagged, start = [], 1
+    for M in parts:
+        tags = np.arange(start, start + M.nnz, dtype=float)
+        tagged.append(type(M)((tags, M.indices, M.indptr), shape=M.shape))
+        start += M.nnz
+    D = sp.csc_matrix(derive(*tagged))
+    D.sort_indices()
+    return D.data.astype(np.int64) - 1, D.indices.copy(), D.indptr.copy(), D.shape
+def same_pattern(M: Any, key: Any) -> bool:
+    """Whether the sparse ``M`` has the pattern ``key = (shape, indptr, indices)``."""
+    return key is not None and M.shape == key[0] and np.array_equal(M.indptr, key[1]) \
+        and np.array_equal(M.indices, key[2])
+
+
+def pattern_key(M: Any) -> tuple:
+    """``(shape, indptr, indices)`` of the sparse ``M`` (copies), for :func:`same_pattern`."""
+    return (M.shape, M.indptr.copy(), M.indices.copy())

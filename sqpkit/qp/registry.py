@@ -51,6 +51,14 @@ def _discover() -> None:
         from . import piqp_
 
         _FACTORIES["piqp"] = piqp_.PiqpBackend
+    if "osqp" in _FACTORIES:  # likewise (osqp.OSQP's update)
+        from . import osqp_
+
+        _FACTORIES["osqp"] = osqp_.OsqpBackend
+    if "proxqp" in _FACTORIES:  # likewise (proxqp.sparse.QP's update)
+        from . import proxqp_
+
+        _FACTORIES["proxqp"] = proxqp_.ProxqpBackend
     try:
         from . import daqp_
 
