@@ -401,6 +401,33 @@ class ShootingProblem:
                                             hess=self.collision_hess))
         return cons
 
+    def rows(self, z: Any) -> np.ndarray:
+        """The dynamics' defects and then the collision rows, stacked (one constraint block)."""
+        if not self.m_col:
+            return self.dynamics(z)
+        return np.concatenate((self.dynamics(z), self.collision(z)))
+
+    def rows_jac(self, z: Any) -> sp.csr_matrix:
+        """Jacobian of :meth:`rows` (CSR): the banded dynamics rows and then the collision
+        rows (two entries each), their CSR arrays concatenated (no stacking of matrices)."""
+        J = self.dynamics_jac(z)
+        if not self.m_col:
+            return J
+        _, X = self.split(z)
+        d = 2.0 * (X[self.col_steps, :2] - self.col_pos)
+        nnz = J.indptr[-1]
+        return sp.csr_matrix((np.concatenate((J.data, d.ravel())),
+                              np.concatenate((J.indices, self._col_cols.ravel())),
+                              np.concatenate((J.indptr, nnz + np.arange(2, 2 * self.m_col + 1,
+                                                                        2)))),
+                             shape=(self.m_dyn + self.m_col, self.n))
+
+    def rows_hess(self, z: Any, v: Any) -> sp.csc_matrix:
+        """``sum_i v_i hess(rows_i)`` (CSC)."""
+        v = np.asarray(v, dtype=float)
+        H = self.dynamics_hess(z, v[:self.m_dyn])
+        return H + self.collision_hess(z, v[self.m_dyn:]) if self.m_col else H
+
     def bounds(self) -> Any:
         """``scipy.optimize.Bounds`` (inputs bounded, states free)."""
         from scipy.optimize import Bounds
@@ -411,8 +438,15 @@ class ShootingProblem:
         """The ``sqpkit.Problem`` (exact gradient, sparse Jacobians, exact sparse Hessians)."""
         import sqpkit
 
+        from scipy.optimize import NonlinearConstraint
+
+        lo = np.zeros(self.m_dyn + self.m_col)
+        up = lo.copy()
+        up[self.m_dyn:] = np.inf
+        # (one block: the dynamics rows (== 0), then the collision rows (>= 0))
+        rows = NonlinearConstraint(self.rows, lo, up, jac=self.rows_jac, hess=self.rows_hess)
         return sqpkit.Problem(self.fun, self.n, jac=self.grad, hess=self.hess,
-                              bounds=self.bounds(), constraints=self.constraints())
+                              bounds=self.bounds(), constraints=[rows])
 
     def casadi_nlp(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
         """The same problem as a CasADi NLP (written independently, symbolically, for IPOPT and

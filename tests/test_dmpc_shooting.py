@@ -208,3 +208,72 @@ def test_patterns_built_once_per_horizon_and_matrices_equal_a_coo_build(monkeypa
                                rtol=1e-5, atol=1e-6)
     with pytest.raises(ValueError, match="must not repeat"):
         shooting._Layout(np.array([0, 0]), np.array([1, 1]), (2, 2), "csr")
+
+
+@pytest.mark.parametrize("collision", ["constraint", "penalty"])
+def test_lagrangian_blocks_are_the_sum_of_the_sparse_hessians_on_one_pattern(collision):
+    lp = _obstacle_problem(collision)
+    sh = shooting_problem(lp)
+    rng = np.random.default_rng(5)
+    z = _point(sh, 5)
+    z[sh.ix[:, :2]] = np.array([0.5, 0.02]) + 0.05 * rng.standard_normal((sh.Np, 2))  # near it
+    lam = rng.standard_normal(sh.m_dyn + sh.m_col)
+    ref = sh.hess(z) - sh.dynamics_hess(z, lam[:sh.m_dyn])
+    if sh.m_col:
+        ref = ref - sh.collision_hess(z, lam[sh.m_dyn:])
+    H = sh.block_matrix(sh.lagrangian_blocks(z, lam))
+    np.testing.assert_allclose(H.toarray(), ref.toarray(), atol=1e-12)
+    H0 = sh.block_matrix(sh.lagrangian_blocks(sh.x0, np.zeros_like(lam)))  # zeros kept
+    assert np.array_equal(H0.indptr, H.indptr) and np.array_equal(H0.indices, H.indices)
+    np.testing.assert_allclose(sh.rows_hess(z, lam).toarray(),
+                               (sh.dynamics_hess(z, lam[:sh.m_dyn]) + (
+                                   sh.collision_hess(z, lam[sh.m_dyn:]) if sh.m_col else 0)
+                                ).toarray(), atol=0)
+
+
+def test_block_convexification_is_sqpkit_convexify_of_the_whole_matrix():
+    from dmpc.shooting import convexify_blocks
+    from sqpkit.hessian import convexify
+
+    lp = _obstacle_problem("constraint")
+    sh = shooting_problem(lp)
+    z = _point(sh, 6)
+    lam = np.zeros(sh.m_dyn + sh.m_col)
+    Hb = sh.lagrangian_blocks(z, lam)
+    same, modified = convexify_blocks(Hb)
+    assert not modified  # positive definite: unchanged
+    np.testing.assert_array_equal(sh.block_matrix(same).toarray(), sh.block_matrix(Hb).toarray())
+    lam = 50.0 * np.random.default_rng(6).standard_normal(lam.size)  # indefinite
+    Hb = sh.lagrangian_blocks(z, lam)
+    dense = sh.block_matrix(Hb).toarray()
+    assert np.linalg.eigvalsh(dense).min() < 0
+    C, modified = convexify_blocks(Hb)
+    assert modified
+    np.testing.assert_allclose(sh.block_matrix(C, full=True).toarray(), convexify(dense),
+                               atol=1e-9)
+
+
+def test_shooting_solver_hessian_and_shifted_warm_start():
+    from dmpc.shooting import shifted_warm_start
+
+    lp = _obstacle_problem("constraint")
+    solver = ShootingLocalSolver(tol=1e-8, max_iter=200)
+    first = solver.solve(lp)
+    assert first.success and first.raw.nhev > 0 and first.shooting.m_col > 0
+    # the same optimum as sqpkit's own exact sparse Hessian (no ShootingHessian)
+    ref = ShootingLocalSolver(tol=1e-8, max_iter=200, options={"hessian": "exact"}).solve(lp)
+    np.testing.assert_allclose(first.x, ref.x, atol=1e-6)
+    assert first.fun == pytest.approx(ref.fun, rel=1e-9)
+    sh, old = shooting_problem(lp), first.shooting
+    w = shifted_warm_start(sh, first)
+    lam = first.raw.state.lam
+    np.testing.assert_array_equal(w.lam[:sh.m_dyn - 3], lam[3:old.m_dyn])
+    np.testing.assert_array_equal(w.lam[sh.m_dyn - 3:sh.m_dyn], lam[old.m_dyn - 3:old.m_dyn])
+    steps = list(old.col_steps)
+    for i, s in enumerate(sh.col_steps):  # row (robot, s) takes the old row (robot, s + 1)
+        expect = lam[old.m_dyn + steps.index(s + 1)] if s + 1 in steps else 0.0
+        assert w.lam[sh.m_dyn + i] == expect
+    np.testing.assert_array_equal(w.z[:-6], first.raw.state.z[6:])
+    assert shifted_warm_start(sh, None) is None
+    second = solver.solve(lp, warm_start=first)
+    assert second.success
