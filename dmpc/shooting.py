@@ -43,6 +43,10 @@ _TWO_PI = 2.0 * np.pi
 #: QP backends of the shooting form by preference when none is named (ours, measured per
 #: robot-step at Np = 200: PIQP with structure reuse fastest, then OSQP, Clarabel).
 SHOOTING_QP_ORDER = ("piqp", "osqp", "clarabel")
+#: Settings of those backends for the shooting form (on top of sqpkit's, tolerances unchanged):
+#: PIQP keeps its Ruiz scaling on an update (the QPs of one pattern differ little) - measured
+#: on the Np = 200 closed loop: the same PIQP iterations, about 7 % less CPU per robot-step.
+SHOOTING_QP_OPTIONS: dict[str, dict[str, Any]] = {"piqp": {"preconditioner_reuse_on_update": True}}
 
 
 class _Layout:
@@ -651,6 +655,8 @@ class ShootingLocalSolver:
             qp_solver = next((b for b in SHOOTING_QP_ORDER if b in have), None)
         self.hessian = ShootingHessian()
         opts = {"sparse": True, "hessian": self.hessian, **(options or {})}
+        if "qp_options" not in opts and qp_solver in SHOOTING_QP_OPTIONS:
+            opts["qp_options"] = dict(SHOOTING_QP_OPTIONS[qp_solver])
         opts.update(tol=tol, max_iter=max_iter, max_time=max_time)
         self.sqp = sqpkit.SQP(qp_solver=qp_solver, **opts)
         self._patterns: dict[int, ShootingPatterns] = {}
