@@ -19,9 +19,13 @@ gives sqpkit's (``P x + q = C^T lam + z``) ``lam = -y`` on the rows and ``z = -y
 bound rows.
 
 Tolerances (:data:`OSQP_OPTIONS`): sqpkit's qpsolvers defaults for OSQP (``eps_abs = eps_rel =
-1e-9``, ``max_iter = 50000``) with ``polishing`` on: measured on the dmpc shooting QPs and the
-COPS set (bench/results/large_dmpc_closed_loop.md), the polished answers pass sqpkit's check
-where unpolished ones at the same ``eps`` fail it more often.
+1e-9``, ``max_iter = 50000``), OSQP's polishing off (its default). Measured (ours): with these,
+every QP of the dmpc shooting closed loop (Np = 200, 214 QPs) passes sqpkit's check at 1e-8
+with and without polishing (unpolished 15 % faster); on COPS steering (nh = 200) both solve all
+45 QPs with the same iterates; on COPS chain (nh = 100) OSQP's answer is accepted for 64 of 90
+QPs unpolished and 61 of 90 polished (the rest go to the fallback). Polishing bought no
+accepted answer and prints a note on QPs without an active set, so it stays off
+(``qp_options={'polish': True}`` turns it on).
 """
 
 from __future__ import annotations
@@ -38,7 +42,7 @@ from .qpsolvers_ import DEFAULT_OPTIONS, QpsolversBackend
 __all__ = ["ReusingBackend", "OsqpBackend", "OSQP_OPTIONS"]
 
 #: The direct OSQP backend's settings on the sparse path (see the module docstring).
-OSQP_OPTIONS: dict[str, Any] = {**DEFAULT_OPTIONS["osqp"], "polishing": True}
+OSQP_OPTIONS: dict[str, Any] = {**DEFAULT_OPTIONS["osqp"], "polishing": False}
 #: OSQP's older setting names (qpsolvers' and OSQP 0.6's) and their OSQP 1.x names.
 _OSQP_RENAMED = {"polish": "polishing", "warm_start": "warm_starting"}
 
