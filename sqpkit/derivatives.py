@@ -446,6 +446,8 @@ class Evaluator:
             if self._J_empty is None:
                 self._J_empty = sp.csr_matrix((0, self.n))
             return self._J_empty
+        if len(parts) == 1:  # (a copy: a user's matrix may be refilled in place by the next
+            return parts[0].copy()  # call; 2-3x cheaper than vstack of one block)
         return sp.vstack(parts, format="csr")
 
     # -- Hessian of the Lagrangian -----------------------------------------------------------
