@@ -261,7 +261,13 @@ def plot_solver(result):
     fig = _figure((8.0, 5.0))
     ax1, ax2 = fig.subplots(2, 1, sharex=True)
     t = result.time[:-1]
-    for i in range(result.n_robots):
+    M = result.n_robots
+    batched = getattr(result, "batch_fallback", None) is not None
+    if batched:  # one solve per step for all robots: one line (its time shared out equally)
+        ax1.plot(t, 1e3 * result.solve_time.mean(axis=1), color="C0", linewidth=0.6,
+                 label=f"batch of the {M} robots' problems (its time / {M})")
+        ax2.plot(t, result.sqp_iterations.max(axis=1), color="C0", linewidth=0.6)
+    for i in range(0 if batched else M):
         ax1.plot(t, 1e3 * result.solve_time[:, i], color=_color(result, i), linewidth=0.6,
                  alpha=0.8, label=_label(result, i))
         ax2.plot(t, result.sqp_iterations[:, i], color=_color(result, i), linewidth=0.6, alpha=0.8)
@@ -275,8 +281,9 @@ def plot_solver(result):
     ax1.set_ylim(0.0, 1.15 * float(np.percentile(1e3 * result.solve_time, 99.5)))
     ax1.set_ylabel("solve time [ms]\n(99.5th percentile range)")
     ax1.legend(fontsize=7.5, ncols=3, loc="upper right")
-    ax1.set_title(f"{result.config.name}: local SQP ({result.config.solver.hessian}), "
-                  f"median {med:.2f} ms per robot-step (dashed)")
+    ax1.set_title(f"{result.config.name}: local SQP ({result.config.solver.hessian}"
+                  f"{', batched' if batched else ''}), median {med:.2f} ms per robot-step "
+                  "(dashed)")
     ax2.set_ylabel("SQP iterations")
     ax2.set_xlabel("time [s]")
     ax2.set_xlim(t[0], t[-1])
