@@ -136,21 +136,35 @@ class Exact(HessianStrategy):
 
     exact = True
 
+    def __init__(self) -> None:
+        self._correction: Any = None  # (the sparse path's InertiaCorrection, made per solve)
+
     def initialize(self, n: int, B0: np.ndarray | None = None) -> None:
-        pass
+        self._correction = None
 
     def matrix(self, ev: Evaluator, it: Iterate, lam: np.ndarray) -> Any:
         H = ev.hess_lagrangian(it.x, lam)
         if sp.issparse(H):  # the sparse path: convexified without densifying
-            from .sparse import convexify_sparse
+            from . import sparse as _sparse
+            from .sparse import InertiaCorrection, active_rows
 
             if not np.logical_and.reduce(np.isfinite(H.data), axis=None):
                 return None
-            eq = ev.cl == ev.cu
-            return convexify_sparse(H, it.J[eq] if eq.any() else None)
+            if self._correction is None:  # the first iterate (of a cold start: zero lam)
+                self._correction = InertiaCorrection()
+                if lam.size and not lam.any() and _sparse.FIRST_MULTIPLIERS:
+                    from .multipliers import first_multipliers
+
+                    lam = first_multipliers(it.g, it.J, it.dlo, it.dup)
+                    H = ev.hess_lagrangian(it.x, lam) if lam.any() else H
+            return self._correction(H, *active_rows(it.J, it.dlo, it.dup, lam))
         if not np.logical_and.reduce(np.isfinite(H), axis=None):
             return None
         return convexify(H)
+
+    def note_step(self, alpha: float) -> None:
+        if self._correction is not None:  # (the sparse path)
+            self._correction.note_step(alpha)
 
 
 class _Restarts:

@@ -125,3 +125,50 @@ def better_multipliers(
     if k2.optimality < k.optimality:
         return lam2, z2, k2
     return lam, z, k
+
+
+#: Least-squares first multipliers larger than this (in max-norm) are discarded (IPOPT's
+#: ``constr_mult_init_max`` default, 1000: far from a solution they are not to be trusted).
+FIRST_MULTIPLIERS_MAX = 1e3
+#: Regularisation of the least-squares system (relative to 1: rows of J are as the user's).
+FIRST_MULTIPLIERS_REG = 1e-10
+
+
+def first_multipliers(g: np.ndarray, J: Any, dlo: np.ndarray, dup: np.ndarray) -> np.ndarray:
+    """Least-squares row multipliers at the starting point, for the first exact Hessian of the
+    sparse path (as IPOPT's initial ``y``; Wächter & Biegler 2006, section 3.6): ``lam``
+    minimising ``||(g - J^T lam)_F||`` over the variables ``F`` not held at a bound by the
+    gradient, the rows being
+    the equalities and the inequalities at a side (others 0); an inequality's multiplier of the
+    wrong sign is set to 0, and all are discarded (zeros) when larger than
+    :data:`FIRST_MULTIPLIERS_MAX`. One sparse factorisation of the augmented system
+    ``[[I, J_F^T], [J_F, -eps I]]``; nothing dense."""
+    import scipy.sparse.linalg as spla
+
+    m = J.shape[0]
+    n = dlo.size - m
+    lam = np.zeros(m)
+    with np.errstate(invalid="ignore"):
+        at_lo = np.abs(dlo) <= ACTIVE_TOL
+        at_up = np.abs(dup) <= ACTIVE_TOL
+    eq = dlo[n:] == dup[n:]
+    rows = np.flatnonzero(eq | at_lo[n:] | at_up[n:])
+    # (a variable at a bound that the gradient pulls away from it counts as free)
+    free = np.flatnonzero(~((at_lo[:n] & (g > 0.0)) | (at_up[:n] & (g < 0.0))))
+    if rows.size == 0 or free.size == 0:
+        return lam
+    A = sp.csr_matrix(J)[rows][:, free]
+    K = sp.bmat([[sp.identity(free.size), A.T],
+                 [A, -FIRST_MULTIPLIERS_REG * sp.identity(rows.size)]], format="csc")
+    try:
+        sol = spla.splu(K).solve(np.concatenate([g[free], np.zeros(rows.size)]))
+    except RuntimeError:  # (singular)
+        return lam
+    y = sol[free.size:]
+    if not np.all(np.isfinite(y)) or float(np.max(np.abs(y), initial=0.0)) > FIRST_MULTIPLIERS_MAX:
+        return lam
+    lam[rows] = y
+    ineq_lo, ineq_up = at_lo[n:] & ~eq, at_up[n:] & ~eq
+    lam[ineq_lo & (lam < 0.0)] = 0.0  # (lam >= 0 on a lower side, <= 0 on an upper one)
+    lam[ineq_up & (lam > 0.0)] = 0.0
+    return lam

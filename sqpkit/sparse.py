@@ -12,7 +12,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-__all__ = ["as_sparse", "convexify_sparse", "fd_jacobian_grouped", "group_columns",
+__all__ = ["InertiaCorrection", "active_rows", "as_sparse", "convexify_sparse", "fd_jacobian_grouped", "group_columns",
            "regularize"]
 
 #: Shift of a sparse indefinite Hessian (N&W 2006, Algorithm 3.3, Cholesky with added multiple
@@ -128,37 +128,210 @@ def fd_jacobian_grouped(
     return J.tocsr()
 
 
-#: Convexification by the equality rows first (ours, after the augmented-Lagrangian term of
-#: N&W 2006, section 17.3): ``H + rho J_E^T J_E`` leaves the QP's step unchanged (on its
-#: feasible set ``J_E d = -c_E`` the term is a constant), so when it is positive definite the
-#: step is the Newton step; ``rho = AUGMENT_FIRST * max(1, max|diag H|)``, times AUGMENT_GROWTH,
-#: at most AUGMENT_TRIES times, before the identity shift.
+#: Convexification by the active rows first (ours, after the augmented-Lagrangian term of
+#: N&W 2006, section 17.3): ``H + rho A^T A``, ``A`` the rows of the equality constraints and
+#: of the constraints and bounds active at the iterate (each scaled to unit norm), leaves the
+#: QP's step unchanged while they stay active (on ``A d = const`` the term is a constant), and
+#: by Finsler's lemma it is positive definite for some ``rho`` exactly when ``H`` is positive
+#: definite on the null space of ``A`` (the second-order condition of the QP): then the step is
+#: the Newton step. ``rho = ratio * ||H||_inf``, the ratio AUGMENT_FIRST or the last one that
+#: was needed, times AUGMENT_GROWTH after each failed try, at most AUGMENT_MAX (measured on
+#: COPS: the hanging chain needs 1e4 to 1e6, where ||H|| is 1e-2 and the reduced Hessian's
+#: smallest eigenvalue 4e-5).
 AUGMENT_FIRST = 1.0
 AUGMENT_GROWTH = 100.0
-AUGMENT_TRIES = 4
+AUGMENT_MAX = 1e4
+#: Whether the ratio starts at the last one needed (else at AUGMENT_FIRST every iteration)
+AUGMENT_MEMORY = False
+#: Which augmented matrix the shift is added to: the first (smallest rho) or the last tried
+SHIFT_BASE_LAST = True
+#: The matrix of a zero Hessian: ZERO_SHIFT * I
+ZERO_SHIFT = 1e-3
+#: Least-squares multipliers for the first exact Hessian
+FIRST_MULTIPLIERS = True
+#: The shift ``delta I`` added when no augmentation is enough (ours, after IPOPT's inertia
+#: correction of ``delta_w``; Wächter & Biegler 2006, section 3.1): the first try is
+#: SHIFT_FIRST times ``max(1, ||H||_inf)`` or, when the previous iteration needed a shift,
+#: SHIFT_DECREASE times that one (at least SHIFT_MIN times the scale); each failed try
+#: multiplies it by SHIFT_GROWTH (SHIFT_GROWTH_FIRST when no shift was needed before), at most
+#: SHIFT_TRIES tries. A small shift keeps the step close to the Newton step, where N&W's
+#: Algorithm 3.3 (a shift of about max|diag H|) makes it a short gradient-like one.
+SHIFT_FIRST = 1e-4
+SHIFT_MIN = 1e-12
+SHIFT_DECREASE = 1.0 / 3.0
+SHIFT_GROWTH = 8.0
+SHIFT_GROWTH_FIRST = 100.0
+SHIFT_TRIES = 40
+#: A step shorter than SHORT_STEP raises the floor of the shift to FLOOR_FIRST (relative to
+#: the scale), or FLOOR_GROWTH times the larger of the floor and the shift just used; a full
+#: step divides it by FLOOR_GROWTH (ours).
+SHORT_STEP = 0.1
+FLOOR_FIRST = 1e-3
+FLOOR_GROWTH = 10.0
+
+
+class InertiaCorrection:
+    """Makes the sparse exact Hessian positive definite for the QP, one iterate after another
+    (it remembers the last augmentation and shift, as IPOPT remembers its last ``delta_w``).
+
+    :meth:`__call__` returns ``H`` when it is positive definite, else ``H + rho A^T A`` with
+    ``A`` the active rows (:data:`AUGMENT_FIRST`), else that plus the smallest shift ``delta I``
+    of the schedule (:data:`SHIFT_FIRST`) that passes the factorisation test; None when nothing
+    works. A zero ``H`` (zero multipliers and a linear objective) gives ``SHIFT_FIRST * I``.
+    Nothing dense is formed.
+    """
+
+    def __init__(self) -> None:
+        self.last_shift = 0.0
+        self.last_ratio = 0.0
+        self.floor = 0.0  # (the least shift, relative to the scale; see note_step)
+        self.linear: np.ndarray | None = None
+        self.scale = 1.0
+        self.n_factorisations = 0
+        self.n_augmented = 0
+        self.n_shifted = 0
+
+    def _pd(self, M: sp.csc_matrix) -> bool:
+        self.n_factorisations += 1
+        return _positive_definite(M, float(np.abs(M.diagonal()).max(initial=0.0)))
+
+    def __call__(self, H: Any, A: Any = None, t: np.ndarray | None = None
+                 ) -> sp.csc_matrix | None:
+        M = self._convexify(H, A, t)
+        if M is not None and self.linear is not None:
+            M.sqpkit_linear = self.linear  # type: ignore[union-attr]  # (see LINEAR_TERM)
+        return M
+
+    def _convexify(self, H: Any, A: Any, t: np.ndarray | None) -> sp.csc_matrix | None:
+        self.linear = None
+        H = sp.csc_matrix(H, dtype=float)
+        H = ((H + H.T) * 0.5).tocsc()
+        n = H.shape[0]
+        eye = sp.identity(n, format="csc")
+        norm = float(np.max(np.asarray(abs(H).sum(axis=1)), initial=0.0))
+        if norm == 0.0:
+            self.n_shifted += 1
+            return (H + ZERO_SHIFT * eye).tocsc()
+        scale = self.scale = max(1.0, norm)
+        floor = self.floor * scale
+        if not floor and self._pd(H):
+            self.last_shift = 0.0
+            return H
+        base, ok = self._augment(H, A, t, norm)
+        if ok and not floor:
+            return base
+        return self._shift(base, eye, scale, floor, ok)
+
+    def note_step(self, alpha: float) -> None:
+        """The line search took ``alpha`` along the step of the last matrix: a short step
+        (below SHORT_STEP) raises the floor of the shift (a Levenberg-Marquardt-like
+        safeguard against a nearly singular reduced Hessian, whose Newton step is far too
+        long), a full one lowers it."""
+        if alpha < SHORT_STEP:
+            used = self.last_shift / self.scale
+            self.floor = max(FLOOR_FIRST, FLOOR_GROWTH * max(self.floor, used))
+        elif alpha >= 1.0:
+            self.floor = self.floor / FLOOR_GROWTH if self.floor > FLOOR_FIRST else 0.0
+
+    def _augment(self, H: sp.csc_matrix, A: Any, t: np.ndarray | None, norm: float
+                 ) -> tuple[sp.csc_matrix, bool]:
+        """``(H + rho A^T A, True)`` when positive definite for a ``rho`` of the schedule, else
+        the last one tried (``H`` without rows) and False; ``self.linear`` is set to the
+        matching ``-rho A^T t``."""
+        if A is None or not A.shape[0]:
+            return H, False
+        A = sp.csr_matrix(A, dtype=float)
+        norms = np.sqrt(np.asarray(A.multiply(A).sum(axis=1)).ravel())
+        inv = 1.0 / np.where(norms > 0.0, norms, 1.0)
+        A = sp.diags(inv) @ A
+        At_t = None if t is None else A.T @ (inv * t)
+        AtA = (A.T @ A).tocsc()
+        ratio = (self.last_ratio if AUGMENT_MEMORY else 0.0) or AUGMENT_FIRST
+        first = None
+        while True:
+            rho = ratio * max(1.0, norm)
+            M = (H + rho * AtA).tocsc()
+            if first is None:
+                first = (M, rho)
+            if self._pd(M):
+                self.last_shift, self.last_ratio = 0.0, ratio
+                self.n_augmented += 1
+                self.linear = None if At_t is None else -rho * At_t
+                return M, True
+            if ratio >= AUGMENT_MAX:
+                self.last_ratio = ratio
+                M, rho = (M, rho) if SHIFT_BASE_LAST else first
+                self.linear = None if At_t is None else -rho * At_t
+                return M, False
+            ratio = min(ratio * AUGMENT_GROWTH, AUGMENT_MAX)
+
+    def _shift(self, base: sp.csc_matrix, eye: sp.csc_matrix, scale: float, floor: float,
+               ok: bool) -> sp.csc_matrix | None:
+        if ok:  # (positive definite already: the floor only)
+            self.last_shift = floor
+            self.n_shifted += 1
+            return (base + floor * eye).tocsc()
+        if self.last_shift > 0.0:
+            delta, growth = max(SHIFT_MIN * scale, SHIFT_DECREASE * self.last_shift), SHIFT_GROWTH
+        else:
+            delta, growth = SHIFT_FIRST * scale, SHIFT_GROWTH_FIRST
+        delta = max(delta, floor)
+        for _ in range(SHIFT_TRIES):
+            M = (base + delta * eye).tocsc()
+            if self._pd(M):
+                self.last_shift = delta
+                self.n_shifted += 1
+                return M
+            delta *= growth
+            growth = SHIFT_GROWTH
+        return None
 
 
 def convexify_sparse(H: Any, J_eq: Any = None) -> sp.csc_matrix | None:
-    """A positive definite matrix for the QP from the sparse Hessian ``H``: ``H`` itself, else
-    ``H + rho J_eq^T J_eq`` (same QP step), else ``H + tau I`` (:func:`regularize`); None when
-    nothing works."""
-    H = sp.csc_matrix(H, dtype=float)
-    H = ((H + H.T) * 0.5).tocsc()
-    scale = float(np.abs(H.diagonal()).max(initial=0.0))
-    if _positive_definite(H, scale):
-        return H
-    if J_eq is not None and J_eq.shape[0]:
-        JtJ = (J_eq.T @ J_eq).tocsc()
-        rho = AUGMENT_FIRST * max(1.0, scale)
-        for _ in range(AUGMENT_TRIES):
-            M = (H + rho * JtJ).tocsc()
-            if _positive_definite(M, float(np.abs(M.diagonal()).max(initial=0.0))):
-                return M
-            rho *= AUGMENT_GROWTH
-    try:
-        return regularize(H)[0]
-    except np.linalg.LinAlgError:
-        return None
+    """A positive definite matrix for the QP from the sparse Hessian ``H`` (one
+    :class:`InertiaCorrection` without a history): ``H`` itself, else ``H + rho A^T A`` with
+    ``A = J_eq`` (the same QP step), else that plus a shift; None when nothing works."""
+    return InertiaCorrection()(H, J_eq)
+
+
+#: A row or bound within this of a side counts as active for the augmentation (ours; the
+#: value of :data:`sqpkit.multipliers.ACTIVE_TOL`).
+ACTIVE_TOL = 1e-6
+
+
+def active_rows(J: Any, dlo: np.ndarray, dup: np.ndarray, lam: np.ndarray
+                ) -> tuple[sp.csr_matrix, np.ndarray]:
+    """The rows ``A`` of the active set at an iterate and their targets ``t`` (the QP's
+    ``A d = t`` while they stay active), for :class:`InertiaCorrection`: the rows of ``J`` that
+    are equalities, near a side or have a nonzero multiplier ``lam`` (the last QP's; its sign
+    names the side), and a unit row for each bound the iterate is at or near. ``dlo, dup`` are
+    the iterate's stacked ``[lb - x; cl - c]`` and ``[ub - x; cu - c]``."""
+    m = J.shape[0]
+    n = dlo.size - m
+    with np.errstate(invalid="ignore"):
+        lo = (np.abs(dlo) <= ACTIVE_TOL) | (dlo == dup)  # (an equality: its lower side)
+        up = (np.abs(dup) <= ACTIVE_TOL) & ~lo
+    if lam.size == m:  # a row in by its multiplier only: the side the multiplier names
+        free = ~(lo | up)
+        lo[n:] |= free[n:] & (lam > 0.0)
+        up[n:] |= free[n:] & (lam < 0.0)
+    target = np.where(lo, dlo, np.where(up, dup, 0.0))
+    rows = np.flatnonzero((lo | up)[n:])
+    bounds = np.flatnonzero((lo | up)[:n])
+    E = sp.csr_matrix((np.ones(bounds.size), (np.arange(bounds.size), bounds)),
+                      shape=(bounds.size, n))
+    A = sp.vstack([sp.csr_matrix(J)[rows], E], format="csr")
+    t = np.concatenate([target[n:][rows], target[:n][bounds]])
+    return A, np.where(np.isfinite(t), t, 0.0)
+
+
+#: The linear term of an augmented matrix: a matrix from :class:`InertiaCorrection` that adds
+#: ``rho A^T A`` carries ``-rho A^T t`` as its attribute of this name, which the QP subproblem
+#: adds to the gradient (:class:`sqpkit.qp.subproblem.QPSubproblemSolver`). With it the QP's
+#: objective changes by ``rho/2 ||A d - t||^2``, zero with its gradient wherever the active
+#: rows hold, so the step *and the multipliers* are those of ``H`` (without it the multipliers
+#: of infeasible equality rows would be off by ``rho (J d)_i``).
+LINEAR_TERM = "sqpkit_linear"
 
 
 def regularize(H: Any) -> tuple[sp.csc_matrix, float]:

@@ -169,6 +169,9 @@ class QPSubproblemSolver:
         one. ``time_left`` [s] bounds the whole chain: each attempt gets at most what is left
         (backends with a time limit), and no attempt starts once it is spent.
         """
+        linear = getattr(B, "sqpkit_linear", None)  # (sqpkit.sparse.LINEAR_TERM)
+        if linear is not None:
+            g = g + linear
         qp = QPData.stacked(B, g, J, lo, up)
         res = _Attempts()
         timed = self.time_limit is not None or time_left < np.inf
