@@ -138,11 +138,12 @@ def fd_jacobian_grouped(
 #: was needed, times AUGMENT_GROWTH after each failed try, at most AUGMENT_MAX (measured on
 #: COPS: the hanging chain needs 1e4 to 1e6, where ||H|| is 1e-2 and the reduced Hessian's
 #: smallest eigenvalue 4e-5).
-AUGMENT_FIRST = 1.0
+AUGMENT_FIRST = 1e2
 AUGMENT_GROWTH = 100.0
-AUGMENT_MAX = 1e4
+AUGMENT_MAX = 1e6
 #: Whether the ratio starts at the last one needed (else at AUGMENT_FIRST every iteration)
 AUGMENT_MEMORY = False
+RHO_FLOOR = 0.0
 #: Which augmented matrix the shift is added to: the first (smallest rho) or the last tried
 SHIFT_BASE_LAST = True
 #: The matrix of a zero Hessian: ZERO_SHIFT * I
@@ -249,7 +250,7 @@ class InertiaCorrection:
         ratio = (self.last_ratio if AUGMENT_MEMORY else 0.0) or AUGMENT_FIRST
         first = None
         while True:
-            rho = ratio * max(1.0, norm)
+            rho = ratio * max(RHO_FLOOR, norm)
             M = (H + rho * AtA).tocsc()
             if first is None:
                 first = (M, rho)
