@@ -145,22 +145,29 @@ class Exact(HessianStrategy):
     def matrix(self, ev: Evaluator, it: Iterate, lam: np.ndarray) -> Any:
         H = ev.hess_lagrangian(it.x, lam)
         if sp.issparse(H):  # the sparse path: convexified without densifying
-            from . import sparse as _sparse
-            from .sparse import InertiaCorrection, active_rows
-
-            if not np.logical_and.reduce(np.isfinite(H.data), axis=None):
-                return None
-            if self._correction is None:  # the first iterate (of a cold start: zero lam)
-                self._correction = InertiaCorrection()
-                if lam.size and not lam.any() and _sparse.FIRST_MULTIPLIERS:
-                    from .multipliers import first_multipliers
-
-                    lam = first_multipliers(it.g, it.J, it.dlo, it.dup)
-                    H = ev.hess_lagrangian(it.x, lam) if lam.any() else H
-            return self._correction(H, *active_rows(it.J, it.dlo, it.dup, lam))
+            return self._sparse_matrix(ev, it, lam, H)
         if not np.logical_and.reduce(np.isfinite(H), axis=None):
             return None
         return convexify(H)
+
+    def _sparse_matrix(self, ev: Evaluator, it: Iterate, lam: np.ndarray, H: Any) -> Any:
+        """The sparse path: the Hessian (at least-squares multipliers on a cold start's first
+        iterate, :func:`~sqpkit.multipliers.first_multipliers`) made positive definite by the
+        solve's :class:`~sqpkit.sparse.InertiaCorrection`."""
+        from . import sparse as _sparse
+        from .multipliers import first_multipliers
+
+        again = False
+        if self._correction is None:  # the first iterate (of a cold start: zero lam)
+            self._correction = _sparse.InertiaCorrection()
+            if lam.size and not lam.any():
+                lam = first_multipliers(it.g, it.J, it.dlo, it.dup)
+                again = bool(lam.any())
+        if again:
+            H = ev.hess_lagrangian(it.x, lam)
+        if not np.logical_and.reduce(np.isfinite(H.data), axis=None):
+            return None
+        return self._correction(H, *_sparse.active_rows(it.J, it.dlo, it.dup, lam))
 
     def note_step(self, alpha: float) -> None:
         if self._correction is not None:  # (the sparse path)

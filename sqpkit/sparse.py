@@ -130,28 +130,26 @@ def fd_jacobian_grouped(
 
 #: Convexification by the active rows first (ours, after the augmented-Lagrangian term of
 #: N&W 2006, section 17.3): ``H + rho A^T A``, ``A`` the rows of the equality constraints and
-#: of the constraints and bounds active at the iterate (each scaled to unit norm), leaves the
-#: QP's step unchanged while they stay active (on ``A d = const`` the term is a constant), and
-#: by Finsler's lemma it is positive definite for some ``rho`` exactly when ``H`` is positive
-#: definite on the null space of ``A`` (the second-order condition of the QP): then the step is
-#: the Newton step. ``rho = ratio * ||H||_inf``, the ratio AUGMENT_FIRST or the last one that
-#: was needed, times AUGMENT_GROWTH after each failed try, at most AUGMENT_MAX (measured on
-#: COPS: the hanging chain needs 1e4 to 1e6, where ||H|| is 1e-2 and the reduced Hessian's
-#: smallest eigenvalue 4e-5).
+#: of the constraints and bounds active at the iterate (each scaled to unit norm), with the
+#: linear term ``-rho A^T t`` (:data:`LINEAR_TERM`) adds ``rho/2 ||A d - t||^2`` to the QP's
+#: objective, which vanishes with its gradient while the active rows hold (``A d = t``): the
+#: step and the multipliers are those of ``H``. By Finsler's lemma the matrix is positive
+#: definite for some ``rho`` exactly when ``H`` is positive definite on the null space of ``A``
+#: (the QP's second-order condition): then the step is the Newton step. ``rho = ratio *
+#: ||H||_inf`` with ratio AUGMENT_FIRST, times AUGMENT_GROWTH after each failed try, at most
+#: AUGMENT_MAX (measured on COPS: the hanging chain needs 1e4 to 1e6 where ||H|| is 1e-2 and
+#: the reduced Hessian's smallest eigenvalue 4e-5; the robot arm's QPs fail in every backend
+#: when rho is 1e6 in absolute terms).
 AUGMENT_FIRST = 1e2
 AUGMENT_GROWTH = 100.0
 AUGMENT_MAX = 1e6
-#: Whether the ratio starts at the last one needed (else at AUGMENT_FIRST every iteration)
-AUGMENT_MEMORY = False
-RHO_FLOOR = 0.0
-#: Which augmented matrix the shift is added to: the first (smallest rho) or the last tried
-SHIFT_BASE_LAST = True
-#: The matrix of a zero Hessian: ZERO_SHIFT * I
+#: ... and rho at most this (QP backends fail beyond: measured on the robot arm).
+AUGMENT_RHO_MAX = 1e4
+#: The matrix of a zero Hessian (zero multipliers, a linear objective): ZERO_SHIFT * I.
 ZERO_SHIFT = 1e-3
-#: Least-squares multipliers for the first exact Hessian
-FIRST_MULTIPLIERS = True
-#: The shift ``delta I`` added when no augmentation is enough (ours, after IPOPT's inertia
-#: correction of ``delta_w``; Wächter & Biegler 2006, section 3.1): the first try is
+#: The shift ``delta I`` added (to the last augmented matrix) when no augmentation is enough
+#: (ours, after IPOPT's inertia correction of ``delta_w``; Wächter & Biegler 2006, section
+#: 3.1): the first try is
 #: SHIFT_FIRST times ``max(1, ||H||_inf)`` or, when the previous iteration needed a shift,
 #: SHIFT_DECREASE times that one (at least SHIFT_MIN times the scale); each failed try
 #: multiplies it by SHIFT_GROWTH (SHIFT_GROWTH_FIRST when no shift was needed before), at most
@@ -166,19 +164,20 @@ SHIFT_TRIES = 40
 #: A step shorter than SHORT_STEP raises the floor of the shift to FLOOR_FIRST (relative to
 #: the scale), or FLOOR_GROWTH times the larger of the floor and the shift just used; a full
 #: step divides it by FLOOR_GROWTH (ours).
-SHORT_STEP = 0.1
+SHORT_STEP = 0.5
 FLOOR_FIRST = 1e-3
 FLOOR_GROWTH = 10.0
 
 
 class InertiaCorrection:
     """Makes the sparse exact Hessian positive definite for the QP, one iterate after another
-    (it remembers the last augmentation and shift, as IPOPT remembers its last ``delta_w``).
+    (it remembers the last shift, as IPOPT remembers its last ``delta_w``, and raises a floor of
+    the shift after short steps: :meth:`note_step`).
 
     :meth:`__call__` returns ``H`` when it is positive definite, else ``H + rho A^T A`` with
     ``A`` the active rows (:data:`AUGMENT_FIRST`), else that plus the smallest shift ``delta I``
     of the schedule (:data:`SHIFT_FIRST`) that passes the factorisation test; None when nothing
-    works. A zero ``H`` (zero multipliers and a linear objective) gives ``SHIFT_FIRST * I``.
+    works. A zero ``H`` (zero multipliers and a linear objective) gives ``ZERO_SHIFT * I``.
     Nothing dense is formed.
     """
 
@@ -247,21 +246,17 @@ class InertiaCorrection:
         A = sp.diags(inv) @ A
         At_t = None if t is None else A.T @ (inv * t)
         AtA = (A.T @ A).tocsc()
-        ratio = (self.last_ratio if AUGMENT_MEMORY else 0.0) or AUGMENT_FIRST
-        first = None
+        ratio = AUGMENT_FIRST
         while True:
-            rho = ratio * max(RHO_FLOOR, norm)
+            rho = min(ratio * norm, AUGMENT_RHO_MAX)
             M = (H + rho * AtA).tocsc()
-            if first is None:
-                first = (M, rho)
             if self._pd(M):
                 self.last_shift, self.last_ratio = 0.0, ratio
                 self.n_augmented += 1
                 self.linear = None if At_t is None else -rho * At_t
                 return M, True
-            if ratio >= AUGMENT_MAX:
+            if ratio >= AUGMENT_MAX or rho >= AUGMENT_RHO_MAX:
                 self.last_ratio = ratio
-                M, rho = (M, rho) if SHIFT_BASE_LAST else first
                 self.linear = None if At_t is None else -rho * At_t
                 return M, False
             ratio = min(ratio * AUGMENT_GROWTH, AUGMENT_MAX)
