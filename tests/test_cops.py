@@ -201,3 +201,39 @@ def test_sqpkit_solves_the_cartpole_swing_up():
     res = sqpkit.SQP(hessian="exact", max_iter=60).solve(p.sqpkit_problem(), np.array(p.x0))
     assert res.status == sqpkit.Status.SUCCESS
     assert res.fun == pytest.approx(f_ip, rel=1e-8)
+
+
+# ------------------------------------------------------------- the sparse path (exact Hessian)
+SPARSE_SIZES = {"chain": 20, "robot": 20, "steering": 20, "rocket": 6, "glider": 6, "catmix": 3,
+                "torsion": 6, "bearing": 6, "minsurf": 6}
+SPARSE_XFAIL = {
+    "rocket": "sparse sqpkit ends MAX_ITER / LINESEARCH_FAILED on rocket: elastic steps from "
+              "the first iterations give multipliers ~1e6 and a Hessian ~1e10",
+    "glider": "sparse sqpkit ends MAX_ITER / LINESEARCH_FAILED on glider (IPOPT needs 458 "
+              "iterations at nh = 50): the first QPs are elastic, as on rocket",
+    "catmix": "sparse sqpkit ends SMALL_STEP / MAX_ITER on catmix: the bilinear Hessian needs a "
+              "shift at every iteration and the steps stay short",
+}
+
+
+@pytest.mark.parametrize("name", [
+    pytest.param(n, marks=pytest.mark.xfail(strict=True, reason=SPARSE_XFAIL[n]))
+    if n in SPARSE_XFAIL else n for n in cops.names()])
+def test_sparse_path_solves_to_ipopts_value_with_kkt_residuals(name):
+    p = cops.build(name, SPARSE_SIZES[name])
+    f_ip, _, status = _ipopt(p)
+    assert status == "Solve_Succeeded"
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # minsurf's x0 is outside its bounds
+        res = sqpkit.SQP(hessian="exact", sparse=True,
+                         max_iter=40 if name in SPARSE_XFAIL else 200).solve(
+            p.sqpkit_problem(), np.array(p.x0))
+    assert res.status == sqpkit.Status.SUCCESS
+    assert res.fun == pytest.approx(f_ip, rel=1e-6)
+    # the KKT conditions, recomputed from the problem's own derivatives at the answer
+    x, lam, z = res.x, np.concatenate([np.zeros(0), *res.multipliers]), res.bound_multipliers
+    g = p.grad(x)
+    resid = g - (p.jac(x).T @ lam if p.m else 0.0) - z
+    assert np.max(np.abs(resid)) <= 1e-6 * max(1.0, np.max(np.abs(g)))
+    assert p.violation(x) <= 1e-8
+    assert np.all(x >= p.lb - 1e-12) and np.all(x <= p.ub + 1e-12)
