@@ -12,8 +12,8 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
-__all__ = ["InertiaCorrection", "active_rows", "as_sparse", "convexify_sparse", "fd_jacobian_grouped", "group_columns",
-           "regularize"]
+__all__ = ["InertiaCorrection", "active_rows", "as_sparse", "convexify_sparse",
+           "fd_jacobian_grouped", "group_columns", "regularize"]
 
 #: Shift of a sparse indefinite Hessian (N&W 2006, Algorithm 3.3, Cholesky with added multiple
 #: of the identity): the first try is ``-min(diag) + beta`` (0 if the diagonal is positive),
@@ -142,11 +142,13 @@ def fd_jacobian_grouped(
 #: when rho is 1e6 in absolute terms).
 AUGMENT_FIRST = 1e2
 AUGMENT_GROWTH = 100.0
-AUGMENT_MAX = 1e6
+AUGMENT_MAX = 1e10
 #: ... and rho at most this (QP backends fail beyond: measured on the robot arm).
 AUGMENT_RHO_MAX = 1e4
 #: The matrix of a zero Hessian (zero multipliers, a linear objective): ZERO_SHIFT * I.
 ZERO_SHIFT = 1e-3
+#: The scale of the shifts is ||H||_inf, at least this.
+SCALE_MIN = 1e-8
 #: The shift ``delta I`` added (to the last augmented matrix) when no augmentation is enough
 #: (ours, after IPOPT's inertia correction of ``delta_w``; Wächter & Biegler 2006, section
 #: 3.1): the first try is
@@ -212,7 +214,7 @@ class InertiaCorrection:
         if norm == 0.0:
             self.n_shifted += 1
             return (H + ZERO_SHIFT * eye).tocsc()
-        scale = self.scale = max(1.0, norm)
+        scale = self.scale = max(SCALE_MIN, norm)
         floor = self.floor * scale
         if not floor and self._pd(H):
             self.last_shift = 0.0
