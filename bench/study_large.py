@@ -264,8 +264,8 @@ def _sqpkit_solve(p: Any, max_iter: int, max_time: float,
     import sqpkit
 
     problem = p.sqpkit_problem()
-    solver = sqpkit.SQP(qp_solver=qp_solver, hessian="exact", sparse=True, max_iter=max_iter,
-                        max_time=max_time)
+    solver = sqpkit.SQP(qp_solver=qp_solver, hessian=sqpkit.Exact(correction="inertia"),
+                        sparse=True, max_iter=max_iter, max_time=max_time)
     _peak_reset()
     rss0 = _status_kb("VmRSS")
     t0 = time.perf_counter()

@@ -136,7 +136,17 @@ class Exact(HessianStrategy):
 
     exact = True
 
-    def __init__(self) -> None:
+    #: How the sparse path makes the Hessian positive definite: 'classic' (equality rows,
+    #: then a shift of about max|diag H|: :func:`~sqpkit.sparse.convexify_sparse_classic`) or
+    #: 'inertia' (active rows with their linear term, IPOPT-like small shifts, least-squares
+    #: first multipliers: :class:`~sqpkit.sparse.InertiaCorrection`).
+    CORRECTIONS = ("classic", "inertia")
+
+    def __init__(self, correction: str = "classic") -> None:
+        if correction not in self.CORRECTIONS:
+            raise InvalidOptionError(
+                f"Exact(correction={correction!r}): choose from {self.CORRECTIONS}.")
+        self.correction = correction
         self._correction: Any = None  # (the sparse path's InertiaCorrection, made per solve)
 
     def initialize(self, n: int, B0: np.ndarray | None = None) -> None:
@@ -157,6 +167,11 @@ class Exact(HessianStrategy):
         from . import sparse as _sparse
         from .multipliers import first_multipliers
 
+        if self.correction == "classic":
+            if not np.logical_and.reduce(np.isfinite(H.data), axis=None):
+                return None
+            eq = ev.cl == ev.cu
+            return _sparse.convexify_sparse_classic(H, it.J[eq] if eq.any() else None)
         again = False
         if self._correction is None:  # the first iterate (of a cold start: zero lam)
             self._correction = _sparse.InertiaCorrection()

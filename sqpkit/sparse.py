@@ -13,6 +13,7 @@ import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
 __all__ = ["InertiaCorrection", "active_rows", "as_sparse", "convexify_sparse",
+           "convexify_sparse_classic",
            "fd_jacobian_grouped", "group_columns", "regularize"]
 
 #: Shift of a sparse indefinite Hessian (N&W 2006, Algorithm 3.3, Cholesky with added multiple
@@ -330,6 +331,40 @@ def active_rows(J: Any, dlo: np.ndarray, dup: np.ndarray, lam: np.ndarray
 #: rows hold, so the step *and the multipliers* are those of ``H`` (without it the multipliers
 #: of infeasible equality rows would be off by ``rho (J d)_i``).
 LINEAR_TERM = "sqpkit_linear"
+
+
+#: Convexification by the equality rows first (ours, after the augmented-Lagrangian term of
+#: N&W 2006, section 17.3): ``H + rho J_E^T J_E`` leaves the QP's step unchanged (on its
+#: feasible set ``J_E d = -c_E`` the term is a constant), so when it is positive definite the
+#: step is the Newton step; ``rho = CLASSIC_AUGMENT_FIRST * max(1, max|diag H|)``, times
+#: CLASSIC_AUGMENT_GROWTH, at most CLASSIC_AUGMENT_TRIES times, before the identity shift.
+CLASSIC_AUGMENT_FIRST = 1.0
+CLASSIC_AUGMENT_GROWTH = 100.0
+CLASSIC_AUGMENT_TRIES = 4
+
+
+def convexify_sparse_classic(H: Any, J_eq: Any = None) -> sp.csc_matrix | None:
+    """``Exact(correction='classic')`` (the default): a positive definite matrix for the QP
+    from the sparse Hessian ``H``: ``H`` itself, else
+    ``H + rho J_eq^T J_eq`` (same QP step), else ``H + tau I`` (:func:`regularize`); None when
+    nothing works."""
+    H = sp.csc_matrix(H, dtype=float)
+    H = ((H + H.T) * 0.5).tocsc()
+    scale = float(np.abs(H.diagonal()).max(initial=0.0))
+    if _positive_definite(H, scale):
+        return H
+    if J_eq is not None and J_eq.shape[0]:
+        JtJ = (J_eq.T @ J_eq).tocsc()
+        rho = CLASSIC_AUGMENT_FIRST * max(1.0, scale)
+        for _ in range(CLASSIC_AUGMENT_TRIES):
+            M = (H + rho * JtJ).tocsc()
+            if _positive_definite(M, float(np.abs(M.diagonal()).max(initial=0.0))):
+                return M
+            rho *= CLASSIC_AUGMENT_GROWTH
+    try:
+        return regularize(H)[0]
+    except np.linalg.LinAlgError:
+        return None
 
 
 def regularize(H: Any) -> tuple[sp.csc_matrix, float]:

@@ -225,7 +225,7 @@ def test_sparse_path_solves_to_ipopts_value_with_kkt_residuals(name):
     assert status == "Solve_Succeeded"
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # minsurf's x0 is outside its bounds
-        res = sqpkit.SQP(hessian="exact", sparse=True,
+        res = sqpkit.SQP(hessian=sqpkit.Exact(correction="inertia"), sparse=True,
                          max_iter=40 if name in SPARSE_XFAIL else 200).solve(
             p.sqpkit_problem(), np.array(p.x0))
     assert res.status == sqpkit.Status.SUCCESS
