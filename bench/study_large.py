@@ -4,8 +4,8 @@ path beside IPOPT, blocksqp, fatrop, trust-constr and SLSQP.
 
 Peers, set up as their experts would (tolerances stated in the result file):
 
-* sqpkit: ``SQP(hessian='exact', sparse=True)`` on the public ``sqpkit.Problem`` (sparse exact
-  Jacobian and Hessians from :mod:`sqpkit.testing.cops`; the sparse path's default QP backend),
+* sqpkit: ``SQP(hessian=Exact(correction='inertia'), sparse=True)`` on the public
+  ``sqpkit.Problem`` (sparse exact Jacobian and Hessians from :mod:`sqpkit.testing.cops`; the sparse path's default QP backend),
   ``tol`` 1e-6 (its default) and ``constraint_tol`` 1e-8;
 * IPOPT (exact Hessian, MUMPS, through CasADi), ``tol`` 1e-8;
 * CasADi's ``blocksqp`` (exact Hessian, ``schur=False``: the wheel has no HSL ``ma27`` for its
@@ -377,7 +377,8 @@ def notes(args: argparse.Namespace, done: Optional[int] = None) -> list[str]:
         f"**Limits:** iterations {args.max_iter} (sqpkit {args.sqpkit_max_iter}); SLSQP up to "
         f"n = {args.slsqp_max_n}, blocksqp up to {args.blocksqp_max_n}, sqpkit up to "
         f"{args.sqpkit_max_n}, trust-constr up to {args.trust_max_n}.",
-        "**Tolerances:** sqpkit tol 1e-6, constraint_tol 1e-8 (its defaults), exact Hessian, "
+        "**Tolerances:** sqpkit tol 1e-6, constraint_tol 1e-8 (its defaults), exact Hessian "
+        "(Exact(correction='inertia')), "
         "sparse path; IPOPT tol 1e-8 (MUMPS); blocksqp opttol 1e-8; fatrop its defaults; "
         "trust-constr gtol 1e-8, xtol 1e-12; SLSQP ftol 1e-10. `ok` is each solver's own "
         "success flag.",
