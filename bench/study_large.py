@@ -5,7 +5,8 @@ path beside IPOPT, blocksqp, fatrop, trust-constr and SLSQP.
 Peers, set up as their experts would (tolerances stated in the result file):
 
 * sqpkit: ``SQP(hessian=Exact(correction='inertia'), sparse=True)`` on the public
-  ``sqpkit.Problem`` (sparse exact Jacobian and Hessians from :mod:`sqpkit.testing.cops`; the sparse path's default QP backend),
+  ``sqpkit.Problem`` (sparse exact Jacobian and Hessians from :mod:`sqpkit.testing.cops`; the
+  sparse path's default QP backend),
   ``tol`` 1e-6 (its default) and ``constraint_tol`` 1e-8;
 * IPOPT (exact Hessian, MUMPS, through CasADi), ``tol`` 1e-8;
 * CasADi's ``blocksqp`` (exact Hessian, ``schur=False``: the wheel has no HSL ``ma27`` for its
