@@ -136,21 +136,57 @@ class Exact(HessianStrategy):
 
     exact = True
 
+    #: How the sparse path makes the Hessian positive definite: 'classic' (equality rows,
+    #: then a shift of about max|diag H|: :func:`~sqpkit.sparse.convexify_sparse_classic`) or
+    #: 'inertia' (active rows with their linear term, IPOPT-like small shifts, least-squares
+    #: first multipliers: :class:`~sqpkit.sparse.InertiaCorrection`).
+    CORRECTIONS = ("classic", "inertia")
+
+    def __init__(self, correction: str = "classic") -> None:
+        if correction not in self.CORRECTIONS:
+            raise InvalidOptionError(
+                f"Exact(correction={correction!r}): choose from {self.CORRECTIONS}.")
+        self.correction = correction
+        self._correction: Any = None  # (the sparse path's InertiaCorrection, made per solve)
+
     def initialize(self, n: int, B0: np.ndarray | None = None) -> None:
-        pass
+        self._correction = None
 
     def matrix(self, ev: Evaluator, it: Iterate, lam: np.ndarray) -> Any:
         H = ev.hess_lagrangian(it.x, lam)
         if sp.issparse(H):  # the sparse path: convexified without densifying
-            from .sparse import convexify_sparse
-
-            if not np.logical_and.reduce(np.isfinite(H.data), axis=None):
-                return None
-            eq = ev.cl == ev.cu
-            return convexify_sparse(H, it.J[eq] if eq.any() else None)
+            return self._sparse_matrix(ev, it, lam, H)
         if not np.logical_and.reduce(np.isfinite(H), axis=None):
             return None
         return convexify(H)
+
+    def _sparse_matrix(self, ev: Evaluator, it: Iterate, lam: np.ndarray, H: Any) -> Any:
+        """The sparse path: the Hessian (at least-squares multipliers on a cold start's first
+        iterate, :func:`~sqpkit.multipliers.first_multipliers`) made positive definite by the
+        solve's :class:`~sqpkit.sparse.InertiaCorrection`."""
+        from . import sparse as _sparse
+        from .multipliers import first_multipliers
+
+        if self.correction == "classic":
+            if not np.logical_and.reduce(np.isfinite(H.data), axis=None):
+                return None
+            eq = ev.cl == ev.cu
+            return _sparse.convexify_sparse_classic(H, it.J[eq] if eq.any() else None)
+        again = False
+        if self._correction is None:  # the first iterate (of a cold start: zero lam)
+            self._correction = _sparse.InertiaCorrection()
+            if lam.size and not lam.any():
+                lam = first_multipliers(it.g, it.J, it.dlo, it.dup)
+                again = bool(lam.any())
+        if again:
+            H = ev.hess_lagrangian(it.x, lam)
+        if not np.logical_and.reduce(np.isfinite(H.data), axis=None):
+            return None
+        return self._correction(H, *_sparse.active_rows(it.J, it.dlo, it.dup, lam))
+
+    def note_step(self, alpha: float) -> None:
+        if self._correction is not None:  # (the sparse path)
+            self._correction.note_step(alpha)
 
 
 class _Restarts:
