@@ -40,6 +40,7 @@ from typing import Any, Callable, Iterable, Optional, Sequence
 from .environment import REPO_ROOT, describe, load_average
 
 __all__ = ["STUDIES", "available", "run_study", "parser", "interleaved", "median", "p95",
+           "worker_main",
            "header", "write", "bar_figure", "Clock", "RESULTS"]
 
 #: Study name -> module (with ``main(argv=None) -> int``). One line per study.
@@ -117,6 +118,18 @@ class Clock:
         self.wall = time.perf_counter() - self.t0
         self.load_end = load_average()
         return self
+
+
+def worker_main(name: str, worker: Callable[[dict[str, Any]], dict[str, Any]],
+                argv: Sequence[str]) -> int:
+    """``python -m bench.study_<name> --worker SPEC``: one run of a study that runs each solve
+    in a fresh process, its record as JSON on stdout (the study's driver starts it)."""
+    if len(argv) != 2 or argv[0] != "--worker":
+        print(f"usage: python -m bench study {name} [options] (--worker is internal)",
+              file=sys.stderr)
+        return 2
+    print(json.dumps(worker(json.loads(argv[1])), default=float))
+    return 0
 
 
 def interleaved(configs: Sequence[tuple[str, Any]], rounds: int,

@@ -422,15 +422,5 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     return 0
 
 
-def _worker_main(argv: Sequence[str]) -> int:
-    """``python -m bench.study_midsize --worker SPEC``: one run, its record as JSON."""
-    if len(argv) != 2 or argv[0] != "--worker":
-        print("usage: python -m bench study midsize [options] (--worker is internal)",
-              file=sys.stderr)
-        return 2
-    print(json.dumps(worker(json.loads(argv[1])), default=float))
-    return 0
-
-
 if __name__ == "__main__":
-    sys.exit(_worker_main(sys.argv[1:]))
+    sys.exit(study.worker_main("midsize", worker, sys.argv[1:]))
