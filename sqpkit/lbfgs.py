@@ -36,8 +36,8 @@ if TYPE_CHECKING:
     from .problem import Problem
     from .state import Iterate
 
-__all__ = ["LBFGS", "CompactBFGS", "LBFGS_MEMORY", "LBFGS_MAX_ITER", "limited_memory_strategy",
-           "max_iter"]
+__all__ = ["LBFGS", "CompactBFGS", "LBFGS_MEMORY", "LBFGS_MAX_ITER", "LBFGS_STALL_ITER",
+           "limited_memory_strategy", "budgets"]
 
 #: Pairs kept (N&W 2006, section 7.2: "values of m between 3 and 20" are typical; 10 is the
 #: default of L-BFGS-B, Zhu, Byrd, Lu & Nocedal 1997, and of scipy's L-BFGS-B ``maxcor``).
@@ -46,6 +46,11 @@ LBFGS_MEMORY = 10
 #: ``max_iter``; SciPy's L-BFGS-B allows 15 000): measured on ``sqpkit.testing.cutest``, the
 #: L-BFGS runs that converge take up to ~850 iterations there (GENROSE 493, FLETCHCR 852).
 LBFGS_MAX_ITER = 3000
+#: ``stall_iter=None`` on the limited-memory path: L-BFGS's optimality measure falls unevenly,
+#: so 3 iterations without halving it are no evidence of a stall (measured on
+#: ``sqpkit.testing.cutest``: with 3 / 10 / 30, 0 / 0 / 3 of FLETCHCR, TRIDIA and BDQRTIC,
+#: which stopped SMALL_STEP with the optimality measure at 2-30x ``tol``, pass the KKT test).
+LBFGS_STALL_ITER = 30
 
 
 class CompactBFGS:
@@ -327,14 +332,17 @@ def limited_memory_strategy(spec: Any, opt: SQPOptions, problem: Problem,
     return chosen
 
 
-def max_iter(opt: SQPOptions, limited: bool) -> int:
-    """The iteration budget of a solve: ``opt.max_iter``, or when None, :data:`LBFGS_MAX_ITER`
-    on the limited-memory path (``limited``) and ``DEFAULT_MAX_ITER`` elsewhere."""
-    from .options import DEFAULT_MAX_ITER
+def budgets(opt: SQPOptions, limited: bool) -> tuple[int, int]:
+    """``(max_iter, stall_iter)`` of a solve: the options, or where they are None, the path's
+    defaults (:data:`LBFGS_MAX_ITER`, :data:`LBFGS_STALL_ITER` on the limited-memory path,
+    ``limited``; ``DEFAULT_MAX_ITER``, ``DEFAULT_STALL_ITER`` elsewhere)."""
+    from .options import DEFAULT_MAX_ITER, DEFAULT_STALL_ITER
 
-    if opt.max_iter is not None:
-        return int(opt.max_iter)
-    return LBFGS_MAX_ITER if limited else DEFAULT_MAX_ITER
+    max_iter = opt.max_iter if opt.max_iter is not None else \
+        LBFGS_MAX_ITER if limited else DEFAULT_MAX_ITER
+    stall_iter = opt.stall_iter if opt.stall_iter is not None else \
+        LBFGS_STALL_ITER if limited else DEFAULT_STALL_ITER
+    return int(max_iter), int(stall_iter)
 
 
 def start(ev: Evaluator, kkt: KKT) -> Iterate:

@@ -16,7 +16,8 @@ import numpy as np
 
 from .exceptions import InvalidOptionError
 
-__all__ = ["SQPOptions", "InvalidOptionError", "INFINITE_BOUND", "DEFAULT_MAX_ITER"]
+__all__ = ["SQPOptions", "InvalidOptionError", "INFINITE_BOUND", "DEFAULT_MAX_ITER",
+           "DEFAULT_STALL_ITER"]
 
 #: Bounds of at least this magnitude are infinite (IPOPT's ``nlp_lower_bound_inf`` /
 #: ``nlp_upper_bound_inf`` default, -1e19 / 1e19): such values are "no bound" in the data of
@@ -30,6 +31,8 @@ SPARSE_AUTO_MIN_N = 500
 RENAMED = {"ftol": "stall_ftol"}
 #: The iteration budget of ``max_iter=None`` on the dense and sparse paths.
 DEFAULT_MAX_ITER = 200
+#: ``stall_iter=None`` on the dense and sparse paths.
+DEFAULT_STALL_ITER = 3
 
 
 def _is_real(v: Any) -> bool:
@@ -62,8 +65,11 @@ class SQPOptions:
         merit function decreased by less than ``stall_ftol * max(1, |merit|)`` and the
         optimality measure did not halve its best value. (Not scipy's SLSQP ``ftol``, which
         :func:`sqpkit.minimize` maps separately; this option was called ``ftol`` before 0.2.)
-    stall_iter : int
-        See ``stall_ftol``.
+    stall_iter : int or None
+        See ``stall_ftol``. None (the default): :data:`DEFAULT_STALL_ITER` (3), or
+        :data:`sqpkit.lbfgs.LBFGS_STALL_ITER` (30) on the limited-memory path, whose
+        optimality measure falls unevenly (L-BFGS on ``sqpkit.testing.cutest``: with 3, three
+        problems stop ``SMALL_STEP`` within 2-30x of ``tol`` that pass the KKT test with 30).
     xtol : float
         The run ends (KKT test with the QP multipliers) when ``||d||_inf <= xtol (1 + ||x||_inf)``.
     penalty : float
@@ -122,7 +128,7 @@ class SQPOptions:
     max_iter: int | None = None
     max_time: float | None = None
     stall_ftol: float = 1e-13
-    stall_iter: int = 3
+    stall_iter: int | None = None
     xtol: float = 1e-12
     penalty: float = 1.0
     armijo: float = 1e-4
@@ -153,7 +159,7 @@ class SQPOptions:
         for name, least in (("max_iter", 0), ("stall_iter", 1), ("max_trials", 1),
                             ("lbfgs_memory", 1)):
             v = getattr(self, name)
-            if name == "max_iter" and v is None:
+            if name in ("max_iter", "stall_iter") and v is None:
                 continue
             if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < least:
                 raise InvalidOptionError(f"option {name}={v!r} must be an integer >= {least}.")

@@ -180,7 +180,7 @@ class _Solve:
             warm.sized("B", (problem.n, problem.n)) if warm is not None else None,
             sqp._qp_explicit)
         self.term = Termination(self.opt, ev, self.kkt, sqp.clock, t0,
-                                lbfgs.max_iter(self.opt, lm is not None))
+                                *lbfgs.budgets(self.opt, lm is not None))
         it = self._path(sqp, exact) if lm is None else lbfgs.start(ev, self.kkt)
         hessian = lm or make_hessian(sqp.hessian, sparse=ev.sparse)
         if isinstance(hessian, BlockBFGS):

@@ -25,7 +25,7 @@ from .exceptions import ProblemDefinitionError
 from .kkt import KKT, KKTMeasure, _amax
 from .linesearch import LineSearchResult
 from .multipliers import better_multipliers
-from .options import DEFAULT_MAX_ITER, SQPOptions
+from .options import DEFAULT_MAX_ITER, DEFAULT_STALL_ITER, SQPOptions
 from .qp.step import ELASTIC_WEIGHT_MAX, Step
 from .result import Status
 from .state import Iterate, SolverState
@@ -74,14 +74,15 @@ class Termination:
         ``clock() -> seconds``, for ``max_time`` (``time.perf_counter`` unless injected).
     t0 : float
         The clock at the start of the solve.
-    max_iter : int, optional
-        The iteration budget (the path's, see :func:`sqpkit.lbfgs.max_iter`); default
-        ``opt.max_iter``, or ``DEFAULT_MAX_ITER`` when that is None.
+    max_iter, stall_iter : int, optional
+        The iteration budget and the stall test's count (the path's, see
+        :func:`sqpkit.lbfgs.budgets`); default the options', or ``DEFAULT_MAX_ITER`` and
+        ``DEFAULT_STALL_ITER`` where those are None.
     """
 
     def __init__(self, opt: SQPOptions, ev: Evaluator, kkt: KKT,
                  clock: Callable[[], float] = time.perf_counter, t0: float | None = None,
-                 max_iter: int | None = None):
+                 max_iter: int | None = None, stall_iter: int | None = None):
         self.opt, self.ev, self.kkt, self.clock = opt, ev, kkt, clock
         self.t0 = clock() if t0 is None else t0
         self.t_loop = self.t0
@@ -92,6 +93,8 @@ class Termination:
         self._tol, self._ctol = opt.tol, opt.constraint_tol
         self._max_iter = max_iter if max_iter is not None else \
             opt.max_iter if opt.max_iter is not None else DEFAULT_MAX_ITER
+        self._stall_iter = stall_iter if stall_iter is not None else \
+            opt.stall_iter if opt.stall_iter is not None else DEFAULT_STALL_ITER
         self._nearly_feasible = max(opt.constraint_tol, NEARLY_FEASIBLE)
         self._x_norm_of: Iterate | None = None
         self._x_norm_value = 0.0
@@ -219,7 +222,7 @@ class Termination:
         else:
             self._stalled = 0
         self._best_optimality = min(self._best_optimality, optimality)
-        if self._stalled < opt.stall_iter:
+        if self._stalled < self._stall_iter:
             return None
         s.it = Iterate.at(self.ev, self.kkt, ls.x)
         s.mult = None
@@ -230,7 +233,7 @@ class Termination:
             step.z, self._measure(s.it, step.lam, step.z))
         s.counters.nit += 1
         s.counters.reason = (f"no progress in the merit or the optimality measure for "
-                             f"{opt.stall_iter} iterations")
+                             f"{self._stall_iter} iterations")
         return Status.SUCCESS if self.converged(s.kkt) else Status.SMALL_STEP
 
     # -- the end -----------------------------------------------------------------------------------

@@ -114,6 +114,18 @@ def test_sqpkit_solves_to_the_known_value_with_small_kkt_residuals(name, size, e
     assert k.scaled_complementarity <= 1e-5
 
 
+@pytest.mark.parametrize("name", ["GENROSE", "TRIDIA", "BDQRTIC"])
+def test_limited_memory_path_solves_with_its_budgets(name):
+    # the bench sizes (n = 200-500): L-BFGS with the path's defaults, max_iter 3000 (GENROSE
+    # needs ~500 iterations) and stall_iter 30 (with 3, TRIDIA and BDQRTIC stopped SMALL_STEP)
+    p = cutest.build(name)
+    r = sqpkit.minimize(**p.scipy_kwargs(hess=False))
+    assert r.status is sqpkit.Status.SUCCESS and set(r.qp_solvers) == {"lbfgs-box"}
+    if p.f_ref is not None:
+        assert abs(r.fun - p.f_ref) <= 1e-6 * max(1.0, abs(p.f_ref))
+    assert _kkt(p, r).scaled_stationarity <= 1e-6
+
+
 def test_dtoc3_reference_is_its_qp_optimum_and_agrees_with_the_sif_value_at_n10():
     p = cutest.build("DTOC3", 10)
     assert p.f_ref == pytest.approx(224.590381002, rel=1e-8)  # SIF SOLUTION(10)

@@ -202,6 +202,9 @@ def test_iteration_budget_follows_the_path():
     box = Bounds(np.full(n, -2.0), np.full(n, 0.8))
     assert sqpkit.SQPOptions().max_iter is None and DEFAULT_MAX_ITER == 200
     assert LBFGS_MAX_ITER == 3000
+    assert sqpkit.lbfgs.budgets(sqpkit.SQPOptions(), True) == (3000, 30)
+    assert sqpkit.lbfgs.budgets(sqpkit.SQPOptions(), False) == (200, 3)
+    assert sqpkit.lbfgs.budgets(sqpkit.SQPOptions(max_iter=7, stall_iter=2), True) == (7, 2)
     # an explicit budget holds on the limited-memory path ...
     r = sqpkit.minimize(rosen, x0, jac=rosen_der, bounds=box, options={"max_iter": 200})
     assert r.status is sqpkit.Status.MAX_ITER and r.nit == 200
