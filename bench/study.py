@@ -40,7 +40,7 @@ from typing import Any, Callable, Iterable, Optional, Sequence
 from .environment import REPO_ROOT, describe, load_average
 
 __all__ = ["STUDIES", "available", "run_study", "parser", "interleaved", "median", "p95",
-           "worker_main",
+           "worker_main", "run_worker",
            "header", "write", "bar_figure", "Clock", "RESULTS"]
 
 #: Study name -> module (with ``main(argv=None) -> int``). One line per study.
@@ -118,6 +118,31 @@ class Clock:
         self.wall = time.perf_counter() - self.t0
         self.load_end = load_average()
         return self
+
+
+def run_worker(module: str, spec: dict[str, Any], timeout: float) -> dict[str, Any]:
+    """One run of a subprocess study: ``python -m <module> --worker SPEC`` in a fresh process
+    with a time-out; its JSON record merged into ``spec`` (with ``elapsed``), or a failed
+    record (``status`` TIMEOUT or ERROR with the last error line) when it did not finish."""
+    import os
+    import subprocess
+
+    cmd = [sys.executable, "-m", module, "--worker", json.dumps(spec)]
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(REPO_ROOT),
+                                                      os.environ.get("PYTHONPATH", "")]))
+    t0 = time.perf_counter()
+    try:
+        cp = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env)
+    except subprocess.TimeoutExpired:
+        return {**spec, "status": f"TIMEOUT ({timeout:.0f} s)", "success": False,
+                "time": None, "elapsed": time.perf_counter() - t0}
+    lines = [ln for ln in cp.stdout.splitlines() if ln.startswith("{")]
+    if cp.returncode != 0 or not lines:
+        err = cp.stderr.strip().splitlines() or ["(no output)"]
+        msg = next((ln for ln in reversed(err) if "Error" in ln or "Assertion" in ln), err[-1])
+        return {**spec, "status": f"ERROR: {msg.strip()[:160]}", "success": False,
+                "time": None, "elapsed": time.perf_counter() - t0}
+    return {**spec, **json.loads(lines[-1]), "elapsed": time.perf_counter() - t0}
 
 
 def worker_main(name: str, worker: Callable[[dict[str, Any]], dict[str, Any]],

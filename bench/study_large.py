@@ -38,11 +38,9 @@ Examples::
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import statistics
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -319,22 +317,7 @@ def worker(spec: dict[str, Any]) -> dict[str, Any]:
 
 # ---------------------------------------------------------------------- the driver side
 def _run(spec: dict[str, Any], timeout: float) -> dict[str, Any]:
-    cmd = [sys.executable, "-m", "bench.study_large", "--worker", json.dumps(spec)]
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH",
-                                                                                 "")]))
-    t0 = time.perf_counter()
-    try:
-        cp = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env)
-    except subprocess.TimeoutExpired:
-        return {**spec, "status": f"TIMEOUT ({timeout:.0f} s)", "success": False,
-                "time": None, "elapsed": time.perf_counter() - t0}
-    lines = [ln for ln in cp.stdout.splitlines() if ln.startswith("{")]
-    if cp.returncode != 0 or not lines:
-        err = (cp.stderr.strip().splitlines() or ["(no output)"])
-        msg = next((ln for ln in reversed(err) if "Error" in ln or "Assertion" in ln), err[-1])
-        return {**spec, "status": f"ERROR: {msg.strip()[:160]}", "success": False,
-                "time": None, "elapsed": time.perf_counter() - t0}
-    return {**spec, **json.loads(lines[-1]), "elapsed": time.perf_counter() - t0}
+    return study.run_worker("bench.study_large", spec, timeout)
 
 
 def _applies(peer: str, name: str, n: int, args: argparse.Namespace) -> Optional[str]:

@@ -42,11 +42,9 @@ Examples::
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import statistics
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -192,21 +190,7 @@ def _run(spec: dict[str, Any], timeout: float, inprocess: bool) -> dict[str, Any
         except Exception as exc:  # recorded like a crashed subprocess
             return {**spec, "status": f"ERROR: {type(exc).__name__}: {str(exc)[:140]}",
                     "success": False, "time": None, "elapsed": time.perf_counter() - t0}
-    cmd = [sys.executable, "-m", "bench.study_midsize", "--worker", json.dumps(spec)]
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH",
-                                                                                 "")]))
-    try:
-        cp = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout, env=env)
-    except subprocess.TimeoutExpired:
-        return {**spec, "status": f"TIMEOUT ({timeout:.0f} s)", "success": False,
-                "time": None, "elapsed": time.perf_counter() - t0}
-    lines = [ln for ln in cp.stdout.splitlines() if ln.startswith("{")]
-    if cp.returncode != 0 or not lines:
-        err = cp.stderr.strip().splitlines() or ["(no output)"]
-        msg = next((ln for ln in reversed(err) if "Error" in ln), err[-1])
-        return {**spec, "status": f"ERROR: {msg.strip()[:160]}", "success": False,
-                "time": None, "elapsed": time.perf_counter() - t0}
-    return {**spec, **json.loads(lines[-1]), "elapsed": time.perf_counter() - t0}
+    return study.run_worker("bench.study_midsize", spec, timeout)
 
 
 def rel_err(fun: Optional[float], ref: Optional[float]) -> Optional[float]:
