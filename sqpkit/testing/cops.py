@@ -71,6 +71,7 @@ from typing import Any
 
 import numpy as np
 
+from ._interfaces import SolverInterfaces
 from .catalogue import _import_casadi
 
 __all__ = [
@@ -177,7 +178,7 @@ class _Compiled:
 
 
 @dataclass(eq=False)
-class LargeProblem:
+class LargeProblem(SolverInterfaces):
     """``min f(x)  s.t.  cl <= c(x) <= cu,  lb <= x <= ub`` with sparse exact derivatives.
 
     Parameters
@@ -251,14 +252,6 @@ class LargeProblem:
         if self.c is None:
             return np.zeros(0)
         return np.asarray(self.c(np.asarray(x, dtype=float), NUMPY_VOPS), dtype=float).ravel()
-
-    def violation(self, x: Any) -> float:
-        """Largest violation of the constraints and bounds at ``x``."""
-        x = np.asarray(x, dtype=float)
-        c = self.cons(x)
-        parts = [np.maximum(self.cl - c, 0), np.maximum(c - self.cu, 0),
-                 np.maximum(self.lb - x, 0), np.maximum(x - self.ub, 0)]
-        return float(max((p.max() for p in parts if p.size), default=0.0))
 
     def matches_reference(self, value: float) -> bool:
         """Whether ``value`` agrees with the report's value to the digits the report gives.
@@ -359,16 +352,6 @@ class LargeProblem:
 
         return Bounds(np.array(self.lb), np.array(self.ub))
 
-    def nonlinear_constraint(self, hess: bool = True) -> Any:
-        """The constraints as one ``scipy.optimize.NonlinearConstraint`` with the sparse
-        Jacobian (and, with ``hess``, the sparse ``hess(x, v)``)."""
-        from scipy.optimize import NonlinearConstraint
-
-        kw: dict[str, Any] = {"jac": self.jac}
-        if hess:
-            kw["hess"] = self.cons_hess
-        return NonlinearConstraint(self.cons, np.array(self.cl), np.array(self.cu), **kw)
-
     def sqpkit_problem(self, hess: bool = True) -> Any:
         """A ``sqpkit.Problem`` (public API: gradient, sparse Jacobian, exact sparse Hessians
         when ``hess``; without it the SQP's quasi-Newton update is used)."""
@@ -378,22 +361,10 @@ class LargeProblem:
         return sqpkit.Problem(self.fun, self.n, jac=self.grad, hess=self.hess if hess else None,
                               bounds=self.bounds(), constraints=cons)
 
-    def scipy_kwargs(self, hess: bool = True) -> dict[str, Any]:
-        """Keyword arguments for ``scipy.optimize.minimize`` (trust-constr: sparse Jacobian,
-        sparse Hessians; drop ``hess`` for SLSQP)."""
-        kw: dict[str, Any] = {"fun": self.fun, "x0": np.array(self.x0), "jac": self.grad,
-                              "bounds": self.bounds(),
-                              "constraints": [self.nonlinear_constraint(hess)] if self.m else []}
-        if hess:
-            kw["hess"] = self.hess
-        return kw
-
     def casadi_nlp(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
         """The problem for ``casadi.nlpsol``: ``({'x', 'f', 'g'}, {lbx, ubx, lbg, ubg, x0})``."""
         x, f, c = self.symbolic()
-        args = {"lbx": np.array(self.lb), "ubx": np.array(self.ub), "lbg": np.array(self.cl),
-                "ubg": np.array(self.cu), "x0": np.array(self.x0)}
-        return {"x": x, "f": f, "g": c}, args
+        return {"x": x, "f": f, "g": c}, self.casadi_bounds()
 
 
 # ---------------------------------------------------------------------- problem builders

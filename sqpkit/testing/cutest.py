@@ -85,6 +85,7 @@ from typing import Any
 import numpy as np
 import scipy.sparse as sp
 
+from ._interfaces import SolverInterfaces
 from .catalogue import _import_casadi
 
 __all__ = ["CutestProblem", "NUMPY_OPS", "PROBLEMS", "build", "casadi_ops", "names"]
@@ -168,7 +169,7 @@ ObjFun = Callable[[Any, Any], Any]
 
 
 @dataclass(eq=False)
-class CutestProblem:
+class CutestProblem(SolverInterfaces):
     """``min f(x)  s.t.  cl <= c(x) <= cu,  lb <= x <= ub`` with analytic sparse derivatives.
 
     ``f(x, ops)`` / ``c(x, ops)`` are the formulation (NumPy or CasADi SX through ``ops``);
@@ -223,14 +224,6 @@ class CutestProblem:
             return np.zeros(0)
         return np.asarray(self.c(np.asarray(x, dtype=float), NUMPY_OPS), dtype=float).ravel()
 
-    def violation(self, x: Any) -> float:
-        """Largest violation of the constraints and bounds at ``x`` (absolute)."""
-        x = np.asarray(x, dtype=float)
-        c = self.cons(x)
-        parts = [np.maximum(self.cl - c, 0), np.maximum(c - self.cu, 0),
-                 np.maximum(self.lb - x, 0), np.maximum(x - self.ub, 0)]
-        return float(max((p.max() for p in parts if p.size), default=0.0))
-
     # ------------------------------------------------------------------ derivatives
     def grad(self, x: Any) -> np.ndarray:
         """Objective gradient ``(n,)``."""
@@ -281,28 +274,6 @@ class CutestProblem:
             return None
         return Bounds(np.array(self.lb), np.array(self.ub))
 
-    def nonlinear_constraint(self, hess: bool = True) -> Any:
-        """The constraints as one ``scipy.optimize.NonlinearConstraint`` (sparse Jacobian;
-        with ``hess`` the sparse ``hess(x, v)``; without, scipy's default, a quasi-Newton
-        approximation for trust-constr)."""
-        from scipy.optimize import NonlinearConstraint
-
-        kw: dict[str, Any] = {"jac": self.jac}
-        if hess:
-            kw["hess"] = self.cons_hess
-        return NonlinearConstraint(self.cons, np.array(self.cl), np.array(self.cu), **kw)
-
-    def scipy_kwargs(self, hess: bool = True) -> dict[str, Any]:
-        """Keyword arguments of ``scipy.optimize.minimize`` and ``sqpkit.minimize``: ``fun,
-        x0, jac, bounds, constraints`` and, with ``hess``, the objective ``hess`` and each
-        constraint's ``hess(x, v)`` (exact Hessian of the Lagrangian)."""
-        kw: dict[str, Any] = {"fun": self.fun, "x0": np.array(self.x0), "jac": self.grad,
-                              "bounds": self.bounds(),
-                              "constraints": [self.nonlinear_constraint(hess)] if self.m else []}
-        if hess:
-            kw["hess"] = self.hess
-        return kw
-
     def casadi_nlp(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
         """The same formulation for ``casadi.nlpsol``: ``({'x', 'f', 'g'}, {lbx, ubx, lbg,
         ubg, x0})`` (CasADi SX; its AD gives IPOPT the exact Hessian)."""
@@ -311,9 +282,7 @@ class CutestProblem:
         x = ca.SX.sym("x", self.n)
         f = ca.SX(self.f(x, ops))
         g = ca.SX(self.c(x, ops)) if self.c is not None else ca.SX(0, 1)
-        args = {"lbx": np.array(self.lb), "ubx": np.array(self.ub), "lbg": np.array(self.cl),
-                "ubg": np.array(self.cu), "x0": np.array(self.x0)}
-        return {"x": x, "f": f, "g": g}, args
+        return {"x": x, "f": f, "g": g}, self.casadi_bounds()
 
 
 def _free(n: int) -> tuple[np.ndarray, np.ndarray]:
