@@ -421,3 +421,18 @@ def test_batched_newton_and_gauss_newton_match_per_robot(hessian):
     assert batched.batch_fallback is not None and not batched.batch_fallback.any()
     assert batched.metrics["failures"] == per_robot.metrics["failures"] == 0
     assert abs(_rms(batched) / _rms(per_robot) - 1.0) < 0.03
+
+
+def test_solver_figure_draws_a_batched_run_once():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from dmpc import plots
+
+    for batch, lines in ((None, 1), (False, 5)):
+        cfg = dmpc.load_scenario("circle", duration=0.5, **{"solver.batch": batch})
+        fig = plots.plot_solver(dmpc.run(cfg))
+        ax1, ax2 = fig.axes[:2]
+        assert len(ax1.get_lines()) == lines + 1  # (+ the median's dashed line)
+        assert len(ax2.get_lines()) == lines
+        assert ("batched" in ax1.get_title()) is (batch is None)
