@@ -61,7 +61,8 @@ def test_unconstrained_quadratic_with_partitioned_bfgs():
     res = sqpkit.SQP(sparse=True).solve(sqpkit.Problem(f, n, jac=g), np.zeros(n))
     peak = tracemalloc.get_traced_memory()[1]
     tracemalloc.stop()
-    assert res.success and res.qp_solver in sqpkit.qp.registry.sparse_backends()
+    # (an unconstrained QP is one sparse factorisation: sqpkit.qp.kkt_)
+    assert res.success and res.qp_solver == "kkt"
     np.testing.assert_allclose(res.x, 1.0, atol=1e-6)
     assert peak < 400 * n * 8
     assert sp.issparse(res.state.B)

@@ -96,6 +96,10 @@ class QPAnswer:
     #: (a backend that has them in that order, as DAQP does, saves the check a copy);
     #: :func:`check_answer` sets it to ``[z; lam]`` in every case.
     stacked: np.ndarray | None = None
+    #: The backend's certificate that the QP has no feasible point (Clarabel's and PIQP's
+    #: ``PrimalInfeasible``): the QP chain then goes to the elastic QP without asking the other
+    #: backends for the plain one (each fails on it too, some only after seconds).
+    infeasible: bool = False
 
 
 class QPBackend(abc.ABC):

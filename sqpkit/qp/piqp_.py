@@ -147,7 +147,8 @@ class PiqpBackend(QpsolversBackend):
             # solver un-set-up: never reuse it; the next QP sets up afresh)
             self._solver, self._key = None, None
             return QPAnswer(False, backend=self.name, solve_time=dt,
-                            extras={"status": str(status)})
+                            extras={"status": str(status)},
+                            infeasible=status == piqp.PIQP_PRIMAL_INFEASIBLE)
         res = self._solver.result
         lam = np.zeros(qp.m)
         lam[eq] = -np.asarray(res.y, dtype=float)

@@ -28,9 +28,12 @@ DEFAULT_BACKEND = "daqp"
 FALLBACK_ORDER = ("daqp", "piqp", "quadprog", "clarabel", "osqp", "proxqp")
 
 #: The sparse path's default backend and fallbacks (sparse-matrix solvers; ours, measured on
-#: the COPS set of sqpkit.testing: bench/results/large.md).
+#: the COPS set of sqpkit.testing: bench/results/large.md). ProxQP last: where Clarabel and
+#: PIQP fail, one ProxQP call took 2-15 s at n = 1 152-1 810 (COPS catmix, robot arm), OSQP
+#: (time-limited) 0.03-0.1 s. (Equality-only QPs go to one KKT factorisation first:
+#: :mod:`sqpkit.qp.kkt_`.)
 DEFAULT_SPARSE_BACKEND = "clarabel"
-SPARSE_FALLBACK_ORDER = ("clarabel", "piqp", "proxqp", "osqp")
+SPARSE_FALLBACK_ORDER = ("clarabel", "piqp", "osqp", "proxqp")
 
 _FACTORIES: dict[str, Callable[..., QPBackend]] = {}
 

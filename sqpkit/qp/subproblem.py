@@ -23,6 +23,7 @@ import scipy.sparse as sp
 
 from ..exceptions import BackendNotFoundError
 from .base import QPAnswer, QPBackend, QPData, acceptable
+from .kkt_ import EqualityKKT, equality_only
 from .registry import (FALLBACK_ORDER, SPARSE_FALLBACK_ORDER, available_backends,
                        make_backend, sparse_backends)
 
@@ -72,11 +73,13 @@ class SubproblemResult:
 class _Attempts:
     """The attempts of one subproblem so far: what each backend did, and the time spent."""
 
-    __slots__ = ("attempts", "time")
+    __slots__ = ("attempts", "time", "infeasible")
 
     def __init__(self) -> None:
         self.attempts: list[str] = []
         self.time = 0.0
+        #: a backend certified the plain QP infeasible (then only elastic attempts follow)
+        self.infeasible = False
 
 
 class QPSubproblemSolver:
@@ -142,6 +145,8 @@ class QPSubproblemSolver:
                 chain if plain else chain[:1])]), *[(b, True) for b in chain]]
             for elastic in (False, True) for plain in (False, True)}
         self.check_tol = check_tol
+        #: the sparse path's equality-only QPs: one KKT factorisation first (:mod:`.kkt_`)
+        self._kkt = EqualityKKT() if sparse else None
 
     def _acceptable(self, qp: QPData, ans: QPAnswer) -> bool:
         """Check the answer's residuals against the size of the terms they balance."""
@@ -160,13 +165,16 @@ class QPSubproblemSolver:
         elastic: bool = False,
         fallback_plain: bool = True,
         time_left: float = np.inf,
+        plain_only: bool = False,
     ) -> SubproblemResult:
         """Solve the SQP subproblem; returns the first answer that passes the check.
 
         ``lo, up`` are the stacked bounds of the step ``[d; J d]``: ``[lb - x; cl - c]`` and
         ``[ub - x; cu - c]``. With ``elastic=True`` only the elastic QP is solved; with
         ``fallback_plain=False`` only the primary backend tries the plain QP before the elastic
-        one. ``time_left`` [s] bounds the whole chain: each attempt gets at most what is left
+        one; with ``plain_only=True`` only the primary backend tries the plain QP (the
+        second-order correction's QP: an optional improvement of a step, not worth a fallback).
+        ``time_left`` [s] bounds the whole chain: each attempt gets at most what is left
         (backends with a time limit), and no attempt starts once it is spent.
         """
         linear = getattr(B, "sqpkit_linear", None)  # (sqpkit.sparse.LINEAR_TERM)
@@ -175,7 +183,12 @@ class QPSubproblemSolver:
         qp = QPData.stacked(B, g, J, lo, up)
         res = _Attempts()
         timed = self.time_limit is not None or time_left < np.inf
-        for backend, relaxed in self._plans[(elastic, fallback_plain)]:
+        plan = [(self.primary, False)] if plain_only else self._plans[(elastic, fallback_plain)]
+        if self._kkt is not None and not elastic and equality_only(qp):
+            plan = [(self._kkt, False), *plan]
+        for backend, relaxed in plan:
+            if res.infeasible and not relaxed:
+                continue
             if timed:
                 left = time_left - res.time
                 if left <= 0.0:
@@ -201,6 +214,7 @@ class QPSubproblemSolver:
             return SubproblemResult(True, ans.x, ans.lam, ans.z, backend.name, False, 0.0,
                                     res.time, res.attempts, ans.stacked, ans.primal_residual)
         res.attempts.append(f"{backend.name}: {self._why(ans)}")
+        res.infeasible = ans.infeasible
         return None
 
     def _try_elastic(self, backend: QPBackend, qp: QPData, rho: float, res: _Attempts):
@@ -249,6 +263,7 @@ class QPSubproblemSolver:
     @staticmethod
     def _why(ans: QPAnswer) -> str:
         if not ans.found:
-            return "no solution" + (f" ({ans.extras['error']})" if "error" in ans.extras else "")
+            return ("infeasible (certificate)" if ans.infeasible else "no solution") + (
+                f" ({ans.extras['error']})" if "error" in ans.extras else "")
         return (f"answer failed the check (primal {ans.primal_residual:.1e}, dual "
                 f"{ans.dual_residual:.1e}, complementarity {ans.complementarity:.1e})")
