@@ -123,7 +123,7 @@ def available() -> list[str]:
 
 def _almost(sol: Any) -> bool:
     """Whether a not-found qpsolvers solution is Clarabel's ``AlmostSolved``: its iterate met
-    Clarabel's reduced tolerances (ours are 1e-10), and goes to sqpkit's
+    Clarabel's reduced tolerances (ours are 1e-10); on the sparse path it goes to sqpkit's
     answer check like any other answer rather than being discarded (on the COPS chain at n = 6 404
     and the robot arm at n = 1 810 it passes the check where the next backends fail or take
     seconds)."""
@@ -205,10 +205,11 @@ class QpsolversBackend(QPBackend):
             return QPAnswer(False, backend=self.name, solve_time=time.perf_counter() - t0,
                             extras={"error": f"{type(err).__name__}: {err}"})
         dt = time.perf_counter() - t0
-        if (not sol.found and not _almost(sol)) or sol.x is None:
+        # (the sparse path only: the dense catalogue's runs are measured as they are)
+        if (not sol.found and not (sparse_in and _almost(sol))) or sol.x is None:
             status = str(getattr(sol, "extras", {}).get("status", ""))
             return QPAnswer(False, backend=self.name, solve_time=dt,
-                            infeasible=self.name == "clarabel" and status.endswith(
+                            infeasible=sparse_in and self.name == "clarabel" and status.endswith(
                                 "PrimalInfeasible"))
         lam = np.zeros(qp.m)
         if ie.size and sol.y is not None:

@@ -178,7 +178,8 @@ class QPStepper:
         dl, du = it.dlo[:n], it.dup[:n]
         sub = self.solve(step.B, it.g, it.J, np.concatenate((dl, cl - shifted)),
                          np.concatenate((du, cu - shifted)), step.rho,
-                         warm=(step.d, step.lam, step.z), plain_only=True)
+                         warm=(step.d, step.lam, step.z),
+                         plain_only=getattr(self.qp, "sparse", False))
         if not sub.ok or sub.elastic or sub.d is None:
             return None
         return np.minimum(np.maximum(sub.d, dl), du)

@@ -147,6 +147,7 @@ class QPSubproblemSolver:
         self.check_tol = check_tol
         #: the sparse path's equality-only QPs: one KKT factorisation first (:mod:`.kkt_`)
         self._kkt = EqualityKKT() if sparse else None
+        self.sparse = sparse
 
     def _acceptable(self, qp: QPData, ans: QPAnswer) -> bool:
         """Check the answer's residuals against the size of the terms they balance."""
@@ -172,8 +173,9 @@ class QPSubproblemSolver:
         ``lo, up`` are the stacked bounds of the step ``[d; J d]``: ``[lb - x; cl - c]`` and
         ``[ub - x; cu - c]``. With ``elastic=True`` only the elastic QP is solved; with
         ``fallback_plain=False`` only the primary backend tries the plain QP before the elastic
-        one; with ``plain_only=True`` only the primary backend tries the plain QP (the
-        second-order correction's QP: an optional improvement of a step, not worth a fallback).
+        one; with ``plain_only=True`` only the primary backend tries the plain QP (on the
+        sparse path, the second-order correction's QP: an optional improvement of a step, not
+        worth a fallback that may take seconds).
         ``time_left`` [s] bounds the whole chain: each attempt gets at most what is left
         (backends with a time limit), and no attempt starts once it is spent.
         """
