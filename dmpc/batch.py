@@ -56,7 +56,9 @@ from sqpkit.hessian import (CONVEXIFY_ABS, CONVEXIFY_REL, POWELL_DAMPING, QN_DIV
 from sqpkit.qp import QPAnswer, QPData
 from sqpkit.qp.daqp_ import DAQP_INF, SENSE_EQUALITY, DaqpBackend
 
+from .cost import _lower, _qmax
 from .errors import ConfigError
+from .model import _mask
 from .problem import LocalProblem, _box
 
 __all__ = ["BlockQuasiNewton", "BlockHessian", "BlockQP", "BatchProblem", "BatchSolver",
@@ -240,7 +242,7 @@ class BlockQuasiNewton(sqpkit.HessianStrategy):
         if not self.blocks:
             return None
         if self.stacked:
-            return self.blocks[0].matrix()
+            return self.blocks[0].fresh_matrix()
         B = np.zeros((self.n, self.n))
         for sl, blk in zip(self.slices, self.blocks):
             B[sl, sl] = blk.B
@@ -272,24 +274,43 @@ class _StackedBFGS(_Restarts):
             self.B[warm] = blocks[warm]
             self.first = ~warm
         self.B[self.first] = self._eye
+        self._any_first = bool(self.first.any())
+        # the matrices handed to the QP: two buffers used in turn, whose blocks off the
+        # diagonal stay zero (the QP of an iteration is done with its matrix when the next
+        # iteration asks for one)
+        self._out = [np.zeros((R, b, R, b)), np.zeros((R, b, R, b))]
+        self._turn = 0
 
     def matrix(self) -> np.ndarray:
         """The block-diagonal matrix, dense (n, n); a diverged block starts again from the
         identity first (``sqpkit.HessianApproximation.matrix``)."""
-        diag = self.B[:, self._di, self._di]
-        bad = ~(diag.max(axis=1) <= QN_DIVERGED)  # (NaN too)
-        if bad.any():
-            self.B[bad] = self._eye
-            self.first[bad] = True
-            self.resets[bad] += 1
+        self._restart_diverged()
+        R, b = self.R, self.b
+        out = self._out[self._turn]
+        self._turn = 1 - self._turn
+        out[self._ar, :, self._ar, :] = self.B
+        return out.reshape(R * b, R * b)
+
+    def fresh_matrix(self) -> np.ndarray:
+        """:meth:`matrix` in a new array (one the caller keeps)."""
+        self._restart_diverged()
         R, b = self.R, self.b
         out = np.zeros((R, b, R, b))
         out[self._ar, :, self._ar, :] = self.B
         return out.reshape(R * b, R * b)
 
+    def _restart_diverged(self) -> None:
+        """A diverged block starts again from the identity."""
+        bad = ~(self.diagonal().max(axis=1) <= QN_DIVERGED)  # (NaN too)
+        if _any(bad):
+            self.B[bad] = self._eye
+            self.first[bad] = True
+            self._any_first = True
+            self.resets[bad] += 1
+
     def reset(self) -> None:
         """Every block back to its floored diagonal (``sqpkit.HessianApproximation.reset``)."""
-        d = np.abs(self.B[:, self._di, self._di])
+        d = np.abs(self.diagonal())
         floor = np.maximum(RESET_FLOOR_REL * d.max(axis=1), RESET_FLOOR_ABS)
         self.B[...] = 0.0
         self.B[:, self._di, self._di] = np.maximum(d, floor[:, None])
@@ -304,37 +325,44 @@ class _StackedBFGS(_Restarts):
         R, b = self.R, self.b
         S, Y = s.reshape(R, b), y.reshape(R, b)
         B = self.B
-        sy = np.einsum("kb,kb->k", S, Y)
-        f = self.first
-        if f.any():  # N&W eq. (6.20): the identity of a block rescaled before its first update
-            yy = np.einsum("kb,kb->k", Y, Y)
+        sy = (S * Y).sum(axis=1)
+        if self._any_first:  # N&W eq. (6.20): the identity of a block rescaled before its first
+            f = self.first   # update
+            yy = (Y * Y).sum(axis=1)
             sc = f & (sy > 0) & (yy > 0)
-            if sc.any():
+            if _any(sc):
                 B[sc] = (yy[sc] / sy[sc])[:, None, None] * self._eye
             self.first = np.zeros(R, dtype=bool)
-        BS = np.einsum("kij,kj->ki", B, S)
-        sBs = np.einsum("kb,kb->k", S, BS)
+            self._any_first = False
+        BS = np.matmul(B, S[:, :, None]).reshape(R, b)
+        sBs = (S * BS).sum(axis=1)
         # (no np.errstate: every division and root below is of a positive number)
         ok = np.isfinite(sBs) & np.isfinite(sy) & (sBs > TINY)
         damp = ok & (sy < self.damping * sBs)
-        if damp.any():
+        if _any(damp):
             theta = np.where(damp, (1.0 - self.damping) * sBs / np.where(damp, sBs - sy, 1.0),
                              1.0)
             Y = theta[:, None] * Y + (1.0 - theta)[:, None] * BS
-            sy = np.einsum("kb,kb->k", S, Y)
+            sy = (S * Y).sum(axis=1)
         ok &= sy > TINY
-        if not ok.any():
+        if not _any(ok):
             return
-        BSn = BS / np.sqrt(np.where(ok, sBs, 1.0))[:, None]
-        Yn = Y / np.sqrt(np.where(ok, sy, 1.0))[:, None]
+        # the two rank-one terms as one product: B += [Yn, BSn] diag(1, -1) [Yn, BSn]^T
+        V = np.empty((R, b, 2))
+        np.divide(Y, np.sqrt(np.where(ok, sy, 1.0))[:, None], out=V[:, :, 0])
+        np.divide(BS, np.sqrt(np.where(ok, sBs, 1.0))[:, None], out=V[:, :, 1])
+        W = V.transpose(0, 2, 1).copy()
+        W[:, 1] *= -1.0
         # |B_ij| <= max diag B: every updated entry stays finite (sqpkit.BFGS's guard)
-        ok &= np.isfinite(B[:, self._di, self._di].max(axis=1)
-                          + np.einsum("kb,kb->k", BSn, BSn) + np.einsum("kb,kb->k", Yn, Yn))
-        if ok.all():
-            B -= BSn[:, :, None] * BSn[:, None, :]
-            B += Yn[:, :, None] * Yn[:, None, :]
-        elif ok.any():
-            B[ok] += Yn[ok, :, None] * Yn[ok, None, :] - BSn[ok, :, None] * BSn[ok, None, :]
+        ok &= np.isfinite(self.diagonal().max(axis=1) + (V * V).sum(axis=(1, 2)))
+        if _all(ok):
+            B += np.matmul(V, W)
+        elif _any(ok):
+            B[ok] += np.matmul(V[ok], W[ok])
+
+    def diagonal(self) -> np.ndarray:
+        """The blocks' diagonals, shape (R, b) (a view)."""
+        return self.B.reshape(self.R, -1)[:, ::self.b + 1]
 
 
 class BlockHessian(sqpkit.HessianStrategy):
@@ -434,17 +462,23 @@ class BlockQP(sqpkit.QPBackend):
         self.row_slices: list[slice] = []
         self.n = self.m = 0
         self.whole = 0  # QPs solved whole (another shape: the elastic QP)
+        self._blocks_key: Optional[tuple] = None
         #: the Hessian strategy's last matrix and its blocks (set by BatchSolver)
         self.handoff = Handoff()
 
     def set_blocks(self, slices: Sequence[slice], row_slices: Sequence[slice]) -> None:
         """The blocks of the next QPs: each block's variables and rows."""
+        key = tuple((sl.start, sl.stop, rs.start, rs.stop) for sl, rs in zip(slices, row_slices))
+        if key == self._blocks_key:
+            return
+        self._blocks_key = key
         self.slices, self.row_slices = list(slices), list(row_slices)
         self.n = self.slices[-1].stop if self.slices else 0
         self.m = self.row_slices[-1].stop if self.row_slices else 0
         # each block's entries of the stacked [bounds; rows] vectors (DAQP's order) and of the
         # stacked result vectors (the block's variables, then its rows)
-        self._take = [np.r_[np.arange(sl.start, sl.stop), self.n + np.arange(rs.start, rs.stop)]
+        self._take = [np.concatenate((np.arange(sl.start, sl.stop),
+                                      np.arange(self.n + rs.start, self.n + rs.stop)))
                       for sl, rs in zip(self.slices, self.row_slices)]
         self._sense = [np.zeros(t.size, dtype=np.intc) for t in self._take]
 
@@ -484,7 +518,7 @@ class BlockQP(sqpkit.QPBackend):
         bu = np.minimum(qp.up, DAQP_INF)
         bl = np.maximum(qp.lo, -DAQP_INF)
         eq = qp.lo[n:] == qp.up[n:]
-        any_eq = bool(eq.any())
+        any_eq = bool(_any(eq))
         warm = lam0 is not None and z0 is not None and lam0.shape == (m,) and z0.shape == (n,)
         dual = -np.concatenate((z0, lam0)) if warm else None
         opts = self.inner.options
@@ -522,6 +556,14 @@ class BlockQP(sqpkit.QPBackend):
 
 
 # ---------------------------------------------------------------------------- the problem
+_NO_INT = np.zeros(0, dtype=int)
+_NO_FLOAT = np.zeros(0)
+_NO_COMPLEX = np.zeros(0, dtype=complex)
+for _a in (_NO_INT, _NO_FLOAT, _NO_COMPLEX):
+    _a.setflags(write=False)
+_any, _all = np.logical_or.reduce, np.logical_and.reduce
+
+
 class _Stacked:
     """The local costs, collision penalties and collision rows of several robots evaluated
     together, vectorised over the robots: the formulas of :mod:`dmpc.cost` (closed-form
@@ -529,14 +571,11 @@ class _Stacked:
     robots' consensus terms padded with zero weights to the largest count. Cached per ``x``."""
 
     def __init__(self, lps: Sequence[LocalProblem]):
-        from .cost import _lower, _qmax
-        from .model import _mask
-
         self.R, self.Np, self.Ts = len(lps), lps[0].horizon, lps[0].Ts
         self.n = 3 * self.Np
         K = self.Np + 1
         T = max(lp.cost.targets.shape[0] for lp in lps)
-        self.X0 = np.stack([lp.x_init for lp in lps])
+        self.X0 = np.array([lp.x_init for lp in lps], dtype=float)
         self.z0 = self.X0[:, 0] + 1j * self.X0[:, 1]
         self.tgt = np.zeros((self.R, T, K, 3))
         self.Wd = np.zeros((self.R, T, K, 3))
@@ -544,41 +583,53 @@ class _Stacked:
             t = lp.cost.targets.shape[0]
             self.tgt[r, :t] = lp.cost.targets
             self.Wd[r, :t] = lp.cost._Wd
-        self.Rd2 = 2.0 * np.stack([np.asarray(lp.cost._Rdiag) for lp in lps])[:, None, :]
+        self.Rd2 = 2.0 * np.array([lp.cost._Rdiag for lp in lps], dtype=float)[:, None, :]
         pen = [(r, lp.cost) for r, lp in enumerate(lps) if lp.cost.others is not None]
         if pen:
-            cnt = [c.other_steps.size for _, c in pen]
-            self.pr = np.repeat([r for r, _ in pen], cnt)
+            cnt = np.array([c.other_steps.size for _, c in pen])
+            self.pr = np.repeat(np.array([r for r, _ in pen]), cnt)
             self.pk = np.concatenate([c.other_steps for _, c in pen])
             self.poc = np.concatenate([c._oc for _, c in pen])
-            self.pds = np.repeat([c.d_safe for _, c in pen], cnt).astype(float)
-            self.pw = np.repeat([c.penalty_weight for _, c in pen], cnt).astype(float)
+            self.pds = np.repeat(np.array([c.d_safe for _, c in pen], dtype=float), cnt)
+            self.pw = np.repeat(np.array([c.penalty_weight for _, c in pen], dtype=float), cnt)
         else:
             self.pr = self.pk = np.zeros(0, dtype=int)
             self.poc, self.pds, self.pw = np.zeros(0, complex), np.zeros(0), np.zeros(0)
         col = [(r, lp.collision) for r, lp in enumerate(lps) if lp.collision is not None]
         if col:
-            cnt = [c.m for _, c in col]
-            self.cr = np.repeat([r for r, _ in col], cnt)
+            cnt = np.array([c.m for _, c in col])
+            self.cr = np.repeat(np.array([r for r, _ in col]), cnt)
             self.ck = np.concatenate([c.steps for _, c in col])
             self.coc = np.concatenate([c._oc for _, c in col])
-            self.cds2 = np.repeat([c._ds2 for _, c in col], cnt).astype(float)
+            self.cds2 = np.repeat(np.array([c._ds2 for _, c in col], dtype=float), cnt)
         else:
-            self.cr = self.ck = np.zeros(0, dtype=int)
-            self.coc, self.cds2 = np.zeros(0, complex), np.zeros(0)
-        self.cM = _mask(self.Np)[self.ck]
-        self.m = self.cr.size
-        # for the Hessians: Gauss-Newton weights 2 sum_terms W (R, K * 3), the effort's
-        # diagonal 2 R (R, n), the rollout's masks
-        self.wflat = 2.0 * self.Wd.sum(axis=1).reshape(self.R, -1)
-        self.hu = np.tile(self.Rd2[:, 0, :], (1, self.Np))
-        self._di = np.arange(self.n)
+            self.cr = self.ck = _NO_INT
+            self.coc, self.cds2 = _NO_COMPLEX, _NO_FLOAT
         self.M = _mask(self.Np)
+        self.cM = self.M[self.ck]
+        self.m = self.cr.size
+        self._di = np.arange(self.n)
         self.L = _lower(self.Np)
         self.Q = _qmax(self.Np)
         self._pen: Any = None
+        self._wflat: Optional[np.ndarray] = None
+        self._hu: Optional[np.ndarray] = None
         self._key: Optional[bytes] = None
         self._g: Optional[np.ndarray] = None
+
+    @property
+    def wflat(self) -> np.ndarray:
+        """Gauss-Newton weights ``2 sum_terms W``, shape (R, K * 3) (for the Hessians)."""
+        if self._wflat is None:
+            self._wflat = 2.0 * self.Wd.sum(axis=1).reshape(self.R, -1)
+        return self._wflat
+
+    @property
+    def hu(self) -> np.ndarray:
+        """The effort's diagonal ``2 R``, shape (R, n) (for the Hessians)."""
+        if self._hu is None:
+            self._hu = np.tile(self.Rd2[:, 0, :], (1, self.Np))
+        return self._hu
 
     @classmethod
     def of(cls, lps: Sequence[LocalProblem]) -> Optional["_Stacked"]:
@@ -626,7 +677,7 @@ class _Stacked:
             viol = np.maximum(self.pds - dist, 0.0)
             f += float((self.pw * viol) @ viol)
             act = viol > 0
-            if act.any():
+            if _any(act):
                 nrm = d[act] / dist[act]
                 g = (-2.0 * self.pw[act]) * viol[act] * nrm
                 np.add.at(gX[:, :, 0], (self.pr[act], self.pk[act]), g.real)
@@ -645,18 +696,24 @@ class _Stacked:
         self._at(x)
         if self._g is None:
             gX, z, E, Ts = self._gX, self._z, self._E, self.Ts
-            gp = gX[:, 1:, 0] + 1j * gX[:, 1:, 1]  # (R, Np)
+            z1 = z[:, 1:]
+            # reversed in time, for the adjoint's cumulative sums (A[:, ::-1] of the formulas)
             A = np.empty((self.R, self.Np, 3), dtype=complex)
-            A[:, :, 0] = gp
-            A[:, :, 1] = np.conj(gp) * z[:, 1:]
-            A[:, :, 2] = gX[:, 1:, 2]
-            C = A[:, ::-1].cumsum(axis=1)[:, ::-1]
+            gp = A[:, ::-1, 0]
+            gp.real = gX[:, 1:, 0]  # gp = gX_x + i gX_y, (R, Np)
+            gp.imag = gX[:, 1:, 1]
+            np.multiply(np.conj(gp), z1, out=A[:, ::-1, 1])
+            A[:, ::-1, 2] = gX[:, 1:, 2]
+            C = A.cumsum(axis=1)[:, ::-1]
             cG = np.conj(C[:, :, 0])
             P = cG * E
             out = np.empty((self.R, self.Np, 3))
             out[:, :, 0] = P.real
-            out[:, :, 1] = -P.imag
-            out[:, :, 2] = Ts * (C[:, :, 2].real - (C[:, :, 1] - cG * z[:, 1:]).imag)
+            np.negative(P.imag, out=out[:, :, 1])
+            cG *= z1
+            np.subtract(C[:, :, 1], cG, out=cG)
+            np.subtract(C[:, :, 2].real, cG.imag, out=out[:, :, 2])
+            out[:, :, 2] *= Ts
             out += self.Rd2 * self._U
             self._g = out.reshape(-1)
         return self._g.copy()
@@ -869,7 +926,7 @@ class BatchProblem:
     def _per_robot(self, v: np.ndarray) -> np.ndarray:
         """The largest entry of each robot's variables in ``v`` (shape (n,)), shape (R,)."""
         if self._equal:
-            return v.reshape(len(self.lps), -1).max(axis=1)
+            return np.maximum.reduce(v.reshape(len(self.lps), -1), axis=1)
         return np.maximum.reduceat(v, self._starts)
 
     def robot_kkts_each(self, x: np.ndarray, lam: np.ndarray, z: np.ndarray) -> list:
@@ -982,8 +1039,14 @@ class BatchSolver:
             lam.append(np.zeros(m) if li is None else li)
             z.append(np.zeros(lp.n) if zi is None else zi)
             d.append(np.zeros(lp.n) if di is None else di)
-        return sqpkit.WarmStart(B=B, lam=np.concatenate(lam), z=np.concatenate(z),
-                                d=np.concatenate(d))
+        w = sqpkit.WarmStart.of_solve(B, np.concatenate(lam), np.concatenate(z),
+                                      np.concatenate(d))
+        # (the parts come from the robots' previous solves, finite by construction, and from
+        # Gauss-Newton matrices: tested at once, the full test of WarmStart when one is not)
+        if not (_all(np.isfinite(w.lam)) and _all(np.isfinite(w.z)) and _all(np.isfinite(w.d))
+                and (B is None or _all(np.isfinite(B), axis=None))):
+            return sqpkit.WarmStart(B=B, lam=w.lam, z=w.z, d=w.d)  # (raises, naming the field)
+        return w
 
     def solve(self, lps: Sequence[LocalProblem], prev: Sequence[Any]
               ) -> tuple[list[Optional[RobotPart]], Optional[BaseException], float]:
