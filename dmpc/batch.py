@@ -1039,14 +1039,13 @@ class BatchSolver:
             lam.append(np.zeros(m) if li is None else li)
             z.append(np.zeros(lp.n) if zi is None else zi)
             d.append(np.zeros(lp.n) if di is None else di)
-        w = sqpkit.WarmStart.of_solve(B, np.concatenate(lam), np.concatenate(z),
-                                      np.concatenate(d))
+        lam_a, z_a, d_a = np.concatenate(lam), np.concatenate(z), np.concatenate(d)
         # (the parts come from the robots' previous solves, finite by construction, and from
         # Gauss-Newton matrices: tested at once, the full test of WarmStart when one is not)
-        if not (_all(np.isfinite(w.lam)) and _all(np.isfinite(w.z)) and _all(np.isfinite(w.d))
+        if not (_all(np.isfinite(lam_a)) and _all(np.isfinite(z_a)) and _all(np.isfinite(d_a))
                 and (B is None or _all(np.isfinite(B), axis=None))):
-            return sqpkit.WarmStart(B=B, lam=w.lam, z=w.z, d=w.d)  # (raises, naming the field)
-        return w
+            return sqpkit.WarmStart(B=B, lam=lam_a, z=z_a, d=d_a)  # (raises, naming the field)
+        return sqpkit.WarmStart.of_solve(B, lam_a, z_a, d_a)
 
     def solve(self, lps: Sequence[LocalProblem], prev: Sequence[Any]
               ) -> tuple[list[Optional[RobotPart]], Optional[BaseException], float]:
