@@ -121,6 +121,11 @@ class Handoff:
     def __init__(self) -> None:
         self.P: Optional[np.ndarray] = None
         self.blocks: Optional[np.ndarray] = None
+        #: the warm-start matrix of the next solve and its blocks (BatchSolver.warm_start)
+        self.warm: Optional[np.ndarray] = None
+        self.warm_blocks: Optional[np.ndarray] = None
+        #: arrays reused from solve to solve (the stacked BFGS's QP matrices, by shape)
+        self.buffers: dict = {}
 
     def give(self, P: np.ndarray, blocks: np.ndarray) -> None:
         self.P, self.blocks = P, blocks
@@ -128,6 +133,13 @@ class Handoff:
     def blocks_of(self, P: Any) -> Optional[np.ndarray]:
         """The blocks of ``P`` if it is the last matrix given, else None."""
         return self.blocks if P is self.P and self.P is not None else None
+
+    def give_warm(self, B: np.ndarray, blocks: np.ndarray) -> None:
+        self.warm, self.warm_blocks = B, blocks
+
+    def warm_blocks_of(self, B: Any) -> Optional[np.ndarray]:
+        """The blocks of the warm-start matrix ``B`` if it is the one given, else None."""
+        return self.warm_blocks if B is self.warm and B is not None else None
 
 
 class BlockQuasiNewton(sqpkit.HessianStrategy):
@@ -189,7 +201,8 @@ class BlockQuasiNewton(sqpkit.HessianStrategy):
             raise ValueError(f"BlockQuasiNewton has blocks for n = {self.n}; the problem has "
                              f"n = {n}.")
         if self.stacked:
-            self.blocks = [_StackedBFGS(len(self.sizes), self.sizes[0], B0)]
+            self.blocks = [_StackedBFGS(len(self.sizes), self.sizes[0], B0,
+                                        self.handoff.warm_blocks_of(B0), self.handoff.buffers)]
             return
         self.blocks = []
         for sl in self.slices:
@@ -256,7 +269,11 @@ class _StackedBFGS(_Restarts):
     (R, b, b) array and updated together: the arithmetic of ``sqpkit.BFGS.update`` per block,
     in a few stacked products instead of a Python loop over the blocks."""
 
-    def __init__(self, R: int, b: int, B0: Optional[np.ndarray]):
+    def __init__(self, R: int, b: int, B0: Optional[np.ndarray],
+                 blocks: Optional[np.ndarray] = None, buffers: Optional[dict] = None):
+        """``blocks``: the blocks of ``B0`` when the caller has them, shape (R, b, b);
+        ``buffers``: where the QP matrices' two buffers are kept from one solve to the next
+        (their blocks off the diagonal stay zero)."""
         self.R, self.b = R, b
         self.damping = POWELL_DAMPING
         self.B = np.empty((R, b, b))
@@ -269,7 +286,8 @@ class _StackedBFGS(_Restarts):
         self._ar = np.arange(R)
         self._di = np.arange(b)
         if B0 is not None:
-            blocks = B0.reshape(R, b, R, b)[self._ar, :, self._ar, :]  # (R, b, b) copy
+            if blocks is None:
+                blocks = B0.reshape(R, b, R, b)[self._ar, :, self._ar, :]  # (R, b, b) copy
             warm: np.ndarray = np.asarray(blocks.reshape(R, -1).any(axis=1))
             self.B[warm] = blocks[warm]
             self.first = ~warm
@@ -278,7 +296,11 @@ class _StackedBFGS(_Restarts):
         # the matrices handed to the QP: two buffers used in turn, whose blocks off the
         # diagonal stay zero (the QP of an iteration is done with its matrix when the next
         # iteration asks for one)
-        self._out = [np.zeros((R, b, R, b)), np.zeros((R, b, R, b))]
+        pool = {} if buffers is None else buffers
+        out = pool.get((R, b))
+        if out is None:
+            out = pool[(R, b)] = [np.zeros((R, b, R, b)), np.zeros((R, b, R, b))]
+        self._out: list[np.ndarray] = out
         self._turn = 0
 
     def matrix(self) -> np.ndarray:
@@ -481,6 +503,11 @@ class BlockQP(sqpkit.QPBackend):
                                       np.arange(self.n + rs.start, self.n + rs.stop)))
                       for sl, rs in zip(self.slices, self.row_slices)]
         self._sense = [np.zeros(t.size, dtype=np.intc) for t in self._take]
+        # a block without rows: its entries of the stacked vectors are its variables' (a slice,
+        # whose views DAQP takes as they are), its row Jacobian empty
+        self._take_of: list[Any] = [sl if rs.stop == rs.start else t
+                                    for sl, rs, t in zip(self.slices, self.row_slices, self._take)]
+        self._no_rows = [np.zeros((0, sl.stop - sl.start)) for sl in self.slices]
 
     def set_time_limit(self, seconds: Optional[float]) -> None:
         super().set_time_limit(seconds)
@@ -529,15 +556,15 @@ class BlockQP(sqpkit.QPBackend):
         t0 = time.perf_counter()
         for i, (sl, rs) in enumerate(zip(self.slices, self.row_slices)):
             b = sl.stop - sl.start
-            take = self._take[i]
+            take = self._take_of[i]
             sense = self._sense[i].copy()  # (DAQP may write its working set into it)
             if any_eq:
                 sense[b:][eq[rs]] = SENSE_EQUALITY
             kw = opts if dual is None else {**opts, "dual_start": dual[take]}
             try:
                 H = np.ascontiguousarray(P[sl, sl]) if given is None else given[i]
-                xb, _, flag, info = daqp.solve(H, q[sl], np.ascontiguousarray(C[rs, sl]),
-                                               bu[take], bl[take], sense, **kw)
+                Ci = self._no_rows[i] if rs.stop == rs.start else np.ascontiguousarray(C[rs, sl])
+                xb, _, flag, info = daqp.solve(H, q[sl], Ci, bu[take], bl[take], sense, **kw)
             except Exception as err:  # noqa: BLE001 - a backend failure is a status
                 return QPAnswer(False, backend=self.name, solve_time=time.perf_counter() - t0,
                                 extras={"block": sl, "error": f"{type(err).__name__}: {err}"})
@@ -1019,9 +1046,12 @@ class BatchSolver:
         n = sum(lp.n for lp in lps)
         qn = isinstance(self.hessian, BlockQuasiNewton)  # (a BlockHessian takes no matrix)
         B = np.zeros((n, n)) if qn else None
+        # the blocks of B, when the robots' blocks are of one size (the stacked BFGS reads them)
+        sizes = {lp.n for lp in lps}
+        W = np.zeros((len(lps), lps[0].n, lps[0].n)) if qn and len(sizes) == 1 else None
         lam, z, d = [], [], []
         o = 0
-        for lp, p in zip(lps, prev):
+        for r, (lp, p) in enumerate(zip(lps, prev)):
             sl = slice(o, o + lp.n)
             o += lp.n
             st = getattr(p, "state", None) if p is not None else None
@@ -1029,6 +1059,11 @@ class BatchSolver:
             Bi = st.sized("B", (lp.n, lp.n)) if st is not None and qn else None
             if B is None:
                 pass
+            elif W is not None:
+                if Bi is not None:
+                    W[r] = Bi
+                elif self.quasi_newton_init == "gauss-newton":
+                    W[r] = lp.cost.hess_gn(lp.x0)
             elif Bi is not None:
                 B[sl, sl] = Bi
             elif self.quasi_newton_init == "gauss-newton":
@@ -1042,8 +1077,14 @@ class BatchSolver:
         lam_a, z_a, d_a = np.concatenate(lam), np.concatenate(z), np.concatenate(d)
         # (the parts come from the robots' previous solves, finite by construction, and from
         # Gauss-Newton matrices: tested at once, the full test of WarmStart when one is not)
+        if W is not None:
+            assert B is not None
+            R, b = W.shape[0], W.shape[1]
+            ar = np.arange(R)
+            B.reshape(R, b, R, b)[ar, :, ar, :] = W
+            self.hessian.handoff.give_warm(B, W)
         if not (_all(np.isfinite(lam_a)) and _all(np.isfinite(z_a)) and _all(np.isfinite(d_a))
-                and (B is None or _all(np.isfinite(B), axis=None))):
+                and (B is None or _all(np.isfinite(B if W is None else W), axis=None))):
             return sqpkit.WarmStart(B=B, lam=lam_a, z=z_a, d=d_a)  # (raises, naming the field)
         return sqpkit.WarmStart.of_solve(B, lam_a, z_a, d_a)
 
