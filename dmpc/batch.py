@@ -113,6 +113,14 @@ def batch_obstacle(solver: Any, exchange: str) -> Optional[str]:
 
 
 # ---------------------------------------------------------------------------- the Hessian
+#: the reductions and products of the hot loops without their Python-level wrappers (the same
+#: computations: ``np.einsum``'s C routine, ``ndarray.any`` / ``all``'s ufunc reductions)
+_any, _all = np.logical_or.reduce, np.logical_and.reduce
+try:
+    from numpy._core.multiarray import c_einsum as _einsum  # (NumPy >= 2)
+except ImportError:  # pragma: no cover - another NumPy layout
+    _einsum = np.einsum
+
 class Handoff:
     """The last block-diagonal matrix a batch's Hessian strategy made, with its blocks (an
     (R, b, b) array): :class:`BlockQP` solves a QP whose matrix *is* that matrix with these
@@ -293,6 +301,7 @@ class _StackedBFGS(_Restarts):
             self.first = ~warm
         self.B[self.first] = self._eye
         self._any_first = bool(self.first.any())
+        self._tmp = np.empty((R, b, b))
         # the matrices handed to the QP: two buffers used in turn, whose blocks off the
         # diagonal stay zero (the QP of an iteration is done with its matrix when the next
         # iteration asks for one)
@@ -347,17 +356,17 @@ class _StackedBFGS(_Restarts):
         R, b = self.R, self.b
         S, Y = s.reshape(R, b), y.reshape(R, b)
         B = self.B
-        sy = (S * Y).sum(axis=1)
+        sy = _einsum("kb,kb->k", S, Y)
         if self._any_first:  # N&W eq. (6.20): the identity of a block rescaled before its first
             f = self.first   # update
-            yy = (Y * Y).sum(axis=1)
+            yy = _einsum("kb,kb->k", Y, Y)
             sc = f & (sy > 0) & (yy > 0)
             if _any(sc):
                 B[sc] = (yy[sc] / sy[sc])[:, None, None] * self._eye
             self.first = np.zeros(R, dtype=bool)
             self._any_first = False
-        BS = np.matmul(B, S[:, :, None]).reshape(R, b)
-        sBs = (S * BS).sum(axis=1)
+        BS = _einsum("kij,kj->ki", B, S)
+        sBs = _einsum("kb,kb->k", S, BS)
         # (no np.errstate: every division and root below is of a positive number)
         ok = np.isfinite(sBs) & np.isfinite(sy) & (sBs > TINY)
         damp = ok & (sy < self.damping * sBs)
@@ -365,22 +374,23 @@ class _StackedBFGS(_Restarts):
             theta = np.where(damp, (1.0 - self.damping) * sBs / np.where(damp, sBs - sy, 1.0),
                              1.0)
             Y = theta[:, None] * Y + (1.0 - theta)[:, None] * BS
-            sy = (S * Y).sum(axis=1)
+            sy = _einsum("kb,kb->k", S, Y)
         ok &= sy > TINY
         if not _any(ok):
             return
-        # the two rank-one terms as one product: B += [Yn, BSn] diag(1, -1) [Yn, BSn]^T
-        V = np.empty((R, b, 2))
-        np.divide(Y, np.sqrt(np.where(ok, sy, 1.0))[:, None], out=V[:, :, 0])
-        np.divide(BS, np.sqrt(np.where(ok, sBs, 1.0))[:, None], out=V[:, :, 1])
-        W = V.transpose(0, 2, 1).copy()
-        W[:, 1] *= -1.0
+        BSn = BS / np.sqrt(np.where(ok, sBs, 1.0))[:, None]
+        Yn = Y / np.sqrt(np.where(ok, sy, 1.0))[:, None]
         # |B_ij| <= max diag B: every updated entry stays finite (sqpkit.BFGS's guard)
-        ok &= np.isfinite(self.diagonal().max(axis=1) + (V * V).sum(axis=(1, 2)))
+        ok &= np.isfinite(np.maximum.reduce(self.diagonal(), axis=1)
+                          + _einsum("kb,kb->k", BSn, BSn) + _einsum("kb,kb->k", Yn, Yn))
         if _all(ok):
-            B += np.matmul(V, W)
+            tmp = self._tmp
+            np.multiply(BSn[:, :, None], BSn[:, None, :], out=tmp)
+            B -= tmp
+            np.multiply(Yn[:, :, None], Yn[:, None, :], out=tmp)
+            B += tmp
         elif _any(ok):
-            B[ok] += np.matmul(V[ok], W[ok])
+            B[ok] += Yn[ok, :, None] * Yn[ok, None, :] - BSn[ok, :, None] * BSn[ok, None, :]
 
     def diagonal(self) -> np.ndarray:
         """The blocks' diagonals, shape (R, b) (a view)."""
@@ -549,8 +559,8 @@ class BlockQP(sqpkit.QPBackend):
         warm = lam0 is not None and z0 is not None and lam0.shape == (m,) and z0.shape == (n,)
         dual = -np.concatenate((z0, lam0)) if warm else None
         opts = self.inner.options
-        out = np.empty(n + m)  # [x; lam_d of the rows]
-        zd = np.empty(n)
+        x = np.empty(n)
+        mult = np.empty(n + m)  # [z; lam] = -lam_d, stacked as sqpkit's check reads them
         P, C, q = qp.P, qp.C, qp.q
         given = self.handoff.blocks_of(P)
         t0 = time.perf_counter()
@@ -572,13 +582,11 @@ class BlockQP(sqpkit.QPBackend):
                 return QPAnswer(False, backend=self.name, solve_time=time.perf_counter() - t0,
                                 extras={"block": sl, "exitflag": flag})
             lam_d = info["lam"]
-            out[sl] = xb
-            zd[sl] = lam_d[:b]
-            out[n + rs.start:n + rs.stop] = lam_d[b:]
-        mult = np.empty(n + m)  # [z; lam], stacked as sqpkit's check of the answer reads it
-        np.negative(zd, out=mult[:n])
-        np.negative(out[n:], out=mult[n:])
-        return QPAnswer(True, x=out[:n], lam=mult[n:], z=mult[:n], backend=self.name,
+            x[sl] = xb
+            np.negative(lam_d[:b], out=mult[sl])
+            if b < lam_d.size:
+                np.negative(lam_d[b:], out=mult[n + rs.start:n + rs.stop])
+        return QPAnswer(True, x=x, lam=mult[n:], z=mult[:n], backend=self.name,
                         solve_time=time.perf_counter() - t0, stacked=mult)
 
 
@@ -588,7 +596,6 @@ _NO_FLOAT = np.zeros(0)
 _NO_COMPLEX = np.zeros(0, dtype=complex)
 for _a in (_NO_INT, _NO_FLOAT, _NO_COMPLEX):
     _a.setflags(write=False)
-_any, _all = np.logical_or.reduce, np.logical_and.reduce
 
 
 class _Stacked:
@@ -684,7 +691,7 @@ class _Stacked:
         E *= Ts
         z = np.empty((R, Np + 1), dtype=complex)
         z[:, 0] = 0.0
-        (E * (U[:, :, 0] + 1j * U[:, :, 1])).cumsum(axis=1, out=z[:, 1:])
+        (E * U[:, :, :2].view(complex)[:, :, 0]).cumsum(axis=1, out=z[:, 1:])  # (u_x + i u_y)
         z += self.z0[:, None]
         X[:, :, 0] = z.real
         X[:, :, 1] = z.imag
