@@ -842,6 +842,34 @@ class _Stacked:
         return H
 
 
+#: layouts a BatchSolver keeps (one per distinct sizes, row counts and bounds)
+_LAYOUTS_KEPT = 64
+
+
+class _Layout:
+    """Where each robot's variables and rows are in the stacked problem, the stacked bounds and
+    what the per-robot KKT test needs of them (read-only arrays)."""
+
+    def __init__(self, sizes: Sequence[int], rows: Sequence[int], lb: np.ndarray,
+                 ub: np.ndarray):
+        ends = np.cumsum(sizes)
+        self.n = int(ends[-1])
+        self.slices = [slice(int(e - b), int(e)) for b, e in zip(sizes, ends)]
+        rends = np.cumsum(rows)
+        self.m = int(rends[-1])
+        self.row_slices = [slice(int(e - r), int(e)) for r, e in zip(rows, rends)]
+        self.lb, self.ub = lb, ub
+        # for the per-robot KKT test: max(1, |bound|) (1 where infinite), each row's robot
+        self.lb_scale, self.ub_scale = (np.where(np.isfinite(v), np.maximum(1.0, np.abs(v)),
+                                                 1.0) for v in (lb, ub))
+        self.row_owner = np.repeat(np.arange(len(sizes)), rows)
+        self.equal = len(set(sizes)) == 1
+        self.starts = np.array([sl.start for sl in self.slices])
+        for a in (lb, ub, self.lb_scale, self.ub_scale, self.row_owner, self.starts):
+            a.setflags(write=False)
+        self.box = _box(lb, ub)
+
+
 class BatchProblem:
     """The stacked NLP of several robots' local problems (see the module docstring).
 
@@ -853,6 +881,9 @@ class BatchProblem:
         Evaluate the robots' functions together, vectorised over the robots
         (:class:`_Stacked`; the same functions, summed in another order), where their structure
         allows it (default); False: robot by robot with each problem's own functions.
+    layouts : dict, optional
+        Where the layout of the stacked problem (slices, bounds and their scales) is kept from
+        one batch to the next, by sizes, row counts and bounds (BatchSolver's).
 
     Attributes
     ----------
@@ -865,34 +896,38 @@ class BatchProblem:
     x0, lb, ub : ndarray, shape (n,)
     """
 
-    def __init__(self, lps: Sequence[LocalProblem], stacked: bool = True):
+    def __init__(self, lps: Sequence[LocalProblem], stacked: bool = True,
+                 layouts: Optional[dict] = None):
         self.lps = list(lps)
-        sizes = [lp.n for lp in self.lps]
-        ends = np.cumsum(sizes)
-        self.n = int(ends[-1])
-        self.slices = [slice(int(e - b), int(e)) for b, e in zip(sizes, ends)]
-        rows = [lp.collision.m if lp.collision is not None else 0 for lp in self.lps]
-        rends = np.cumsum(rows)
-        self.m = int(rends[-1])
-        self.row_slices = [slice(int(e - r), int(e)) for r, e in zip(rows, rends)]
+        sizes = tuple(lp.n for lp in self.lps)
+        rows = tuple(lp.collision.m if lp.collision is not None else 0 for lp in self.lps)
+        lb = np.concatenate([lp.lb for lp in self.lps])
+        ub = np.concatenate([lp.ub for lp in self.lps])
+        # what depends only on the sizes, the row counts and the bounds (the same from one step
+        # to the next in a closed loop): kept in ``layouts`` when given (BatchSolver's)
+        key = (sizes, rows, lb.tobytes(), ub.tobytes())
+        lay = layouts.get(key) if layouts is not None else None
+        if lay is None:
+            lay = _Layout(sizes, rows, lb, ub)
+            if layouts is not None:
+                if len(layouts) >= _LAYOUTS_KEPT:
+                    layouts.clear()
+                layouts[key] = lay
+        self.n, self.m = lay.n, lay.m
+        self.slices, self.row_slices = lay.slices, lay.row_slices
+        self.lb, self.ub = lay.lb, lay.ub
+        self._lb_scale, self._ub_scale = lay.lb_scale, lay.ub_scale
+        self._row_owner, self._equal, self._starts = lay.row_owner, lay.equal, lay.starts
         self._with_rows = [(i, lp) for i, lp in enumerate(self.lps) if lp.collision is not None]
         #: the robots' functions evaluated together (NumPy over the robots), when they share
         #: horizon, sampling time and diagonal weights; else robot by robot
         self.stacked = _Stacked.of(self.lps) if stacked else None
         self.x0 = np.concatenate([lp.x0 for lp in self.lps])
-        self.lb = np.concatenate([lp.lb for lp in self.lps])
-        self.ub = np.concatenate([lp.ub for lp in self.lps])
-        # for the per-robot KKT test: max(1, |bound|) (1 where infinite), each row's robot
-        self._lb_scale, self._ub_scale = (np.where(np.isfinite(v), np.maximum(1.0, np.abs(v)),
-                                                   1.0) for v in (self.lb, self.ub))
-        self._row_owner = np.repeat(np.arange(len(self.lps)), rows)
-        self._equal = len(set(sizes)) == 1
-        self._starts = np.array([sl.start for sl in self.slices])
         cons = []
         if self.m:
             cons = [{"type": "ineq", "fun": self.cons, "jac": self.cons_jac}]
-        self.problem = sqpkit.Problem(self.fun, self.n, jac=self.jac,
-                                      bounds=_box(self.lb, self.ub), constraints=cons)
+        self.problem = sqpkit.Problem(self.fun, self.n, jac=self.jac, bounds=lay.box,
+                                      constraints=cons)
 
     def fun(self, x: np.ndarray) -> float:
         """Sum of the local costs."""
@@ -1042,6 +1077,7 @@ class BatchSolver:
         self.quasi_newton_init = s.quasi_newton_init
         self.batches = 0
         self.batch_failures = 0
+        self._layouts: dict = {}
         #: ``SQPResult.time`` of the last batched solve (None before one, or when it raised)
         self.last_time: Optional[dict] = None
 
@@ -1113,7 +1149,7 @@ class BatchSolver:
         self.batches += 1
         self.last_time = None
         try:
-            bp = self.problem = BatchProblem(lps)
+            bp = self.problem = BatchProblem(lps, layouts=self._layouts)
             self.qp.set_blocks(bp.slices, bp.row_slices)
             res = self.sqp.solve(bp.problem, bp.x0, warm_start=self.warm_start(lps, prev))
             self.last_time = dict(res.time)

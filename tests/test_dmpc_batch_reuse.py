@@ -147,3 +147,23 @@ def test_replayed_batches_give_the_same_parts(collision):
     lps, _ = seen[-1]
     assert BatchProblem(lps).n == sum(lp.n for lp in lps)
     assert isinstance(bs, BatchSolver)
+
+
+def test_a_layout_kept_between_batches_is_the_one_built_afresh():
+    """BatchProblem(layouts=...): the second problem of the same sizes, rows and bounds takes
+    the kept layout (read-only), and evaluates and tests its robots as one built afresh."""
+    cfg, bs, seen = _one_batch("constraint")
+    kept: dict = {}
+    for lps, _prev in seen[-3:]:
+        a = BatchProblem(lps, layouts=kept)
+        b = BatchProblem(lps)
+        assert a.slices == b.slices and a.row_slices == b.row_slices
+        for name in ("lb", "ub", "_lb_scale", "_ub_scale", "_row_owner", "_starts"):
+            np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+            assert not getattr(a, name).flags.writeable
+        x = a.x0 + 0.01
+        lam = np.linspace(0.0, 1.0, a.m)
+        z = np.zeros(a.n)
+        assert a.robot_kkts(x, lam, z) == b.robot_kkts(x, lam, z)
+    again = BatchProblem(seen[-1][0], layouts=kept)
+    assert again.slices is a.slices
