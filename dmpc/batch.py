@@ -284,33 +284,43 @@ class _StackedBFGS(_Restarts):
         (their blocks off the diagonal stay zero)."""
         self.R, self.b = R, b
         self.damping = POWELL_DAMPING
-        self.B = np.empty((R, b, b))
-        self.first = np.ones(R, dtype=bool)
         self.resets = np.zeros(R, dtype=int)
         self.n_resets = 0
         self._just_reset = False
         self._short_steps = 0
-        self._eye = np.eye(b)
-        self._ar = np.arange(R)
-        self._di = np.arange(b)
+        # what depends on (R, b) only, kept in ``buffers`` from one solve to the next: the
+        # matrices handed to the QP (two buffers used in turn, whose blocks off the diagonal
+        # stay zero: the QP of an iteration is done with its matrix when the next iteration
+        # asks for one), the scratch of the update, the identity and the indices
+        pool = {} if buffers is None else buffers
+        kept = pool.get((R, b))
+        if kept is None:
+            kept = pool[(R, b)] = (np.zeros((R, b, R, b)), np.zeros((R, b, R, b)),
+                                   np.empty((R, b, b)), np.eye(b), np.arange(R), np.arange(b))
+        out0, out1 = kept[0], kept[1]
+        self._tmp: np.ndarray = kept[2]
+        self._eye: np.ndarray = kept[3]
+        self._ar: np.ndarray = kept[4]
+        self._di: np.ndarray = kept[5]
+        self._out: list[np.ndarray] = [out0, out1]
+        self._turn = 0
         if B0 is not None:
             if blocks is None:
                 blocks = B0.reshape(R, b, R, b)[self._ar, :, self._ar, :]  # (R, b, b) copy
-            warm: np.ndarray = np.asarray(blocks.reshape(R, -1).any(axis=1))
-            self.B[warm] = blocks[warm]
+            warm: np.ndarray = _any(blocks.reshape(R, -1), axis=1)
+        else:
+            warm = np.zeros(R, dtype=bool)
+        if _all(warm):
+            assert blocks is not None
+            self.B = np.array(blocks, dtype=float)
+            self.first = np.zeros(R, dtype=bool)
+        else:
+            self.B = np.empty((R, b, b))
+            if blocks is not None:
+                self.B[warm] = blocks[warm]
             self.first = ~warm
-        self.B[self.first] = self._eye
-        self._any_first = bool(self.first.any())
-        self._tmp = np.empty((R, b, b))
-        # the matrices handed to the QP: two buffers used in turn, whose blocks off the
-        # diagonal stay zero (the QP of an iteration is done with its matrix when the next
-        # iteration asks for one)
-        pool = {} if buffers is None else buffers
-        out = pool.get((R, b))
-        if out is None:
-            out = pool[(R, b)] = [np.zeros((R, b, R, b)), np.zeros((R, b, R, b))]
-        self._out: list[np.ndarray] = out
-        self._turn = 0
+            self.B[self.first] = self._eye
+        self._any_first = bool(_any(self.first))
 
     def matrix(self) -> np.ndarray:
         """The block-diagonal matrix, dense (n, n); a diverged block starts again from the
@@ -570,7 +580,12 @@ class BlockQP(sqpkit.QPBackend):
             sense = self._sense[i].copy()  # (DAQP may write its working set into it)
             if any_eq:
                 sense[b:][eq[rs]] = SENSE_EQUALITY
-            kw = opts if dual is None else {**opts, "dual_start": dual[take]}
+            if dual is None:
+                kw = opts
+            elif opts:
+                kw = {**opts, "dual_start": dual[take]}
+            else:
+                kw = {"dual_start": dual[take]}
             try:
                 H = np.ascontiguousarray(P[sl, sl]) if given is None else given[i]
                 Ci = self._no_rows[i] if rs.stop == rs.start else np.ascontiguousarray(C[rs, sl])
@@ -1161,6 +1176,25 @@ class BatchSolver:
             self.batch_failures += 1
         return parts, None, time.perf_counter() - t0
 
+    @staticmethod
+    def _robot_copies(bp: BatchProblem, x: np.ndarray, z: np.ndarray, d: Optional[np.ndarray],
+                      B: Optional[np.ndarray]) -> tuple[list, list, list, list]:
+        """Each robot's own copy of its part of ``x``, ``z``, ``d`` and its diagonal block of
+        ``B`` (None where ``d`` or ``B`` is None): with blocks of one size one copy of each
+        array for all robots, each robot's part a disjoint row of it."""
+        R = len(bp.slices)
+        if bp._equal:
+            b = bp.slices[0].stop
+            xs, zs = list(x.reshape(R, b).copy()), list(z.reshape(R, b).copy())
+            ds = [None] * R if d is None else list(d.reshape(R, b).copy())
+            Bs = [None] * R if B is None else \
+                list(B.reshape(R, b, R, b)[np.arange(R), :, np.arange(R), :])  # (a copy)
+            return xs, zs, ds, Bs
+        sls = bp.slices
+        return ([x[sl].copy() for sl in sls], [z[sl].copy() for sl in sls],
+                [None if d is None else d[sl].copy() for sl in sls],
+                [None if B is None else B[sl, sl].copy() for sl in sls])
+
     def _split(self, bp: BatchProblem, res: Any) -> list[Optional[RobotPart]]:
         """Each robot's part of ``res``, tested on its own (None: to be solved again)."""
         lam_all = res.multipliers[0] if bp.m else np.zeros(0)
@@ -1169,21 +1203,20 @@ class BatchSolver:
         budget = self.real_time and res.status in (sqpkit.Status.MAX_ITER,)
         parts: list[Optional[RobotPart]] = []
         kkts = bp.robot_kkts(res.x, lam_all, res.bound_multipliers)
+        xs, zs, ds, Bs = self._robot_copies(bp, res.x, res.bound_multipliers, d, B)
+        nit, nfev = int(res.nit), int(res.nfev)
         for i, kkt in enumerate(kkts):
-            sl, rs = bp.slices[i], bp.row_slices[i]
-            x = res.x[sl].copy()
-            lam, z = lam_all[rs].copy(), res.bound_multipliers[sl].copy()
             # the robot's own test decides (a KKT point of its problem whatever the batch's
             # status: the batch's best point with the multipliers returned with it)
             ok = bool(kkt.holds(self.tol, self.constraint_tol))
             if not ok and not budget:
                 parts.append(None)
                 continue
-            state = sqpkit.WarmStart.of_solve(None if B is None else B[sl, sl].copy(), lam, z,
-                                              None if d is None else d[sl].copy())
+            state = sqpkit.WarmStart.of_solve(Bs[i], lam_all[bp.row_slices[i]].copy(), zs[i],
+                                              ds[i])
             status = sqpkit.Status.SUCCESS if ok else res.status
-            parts.append(RobotPart(x=x, success=ok, status=status,
-                                   message=status.message, nit=int(res.nit),
-                                   nfev=int(res.nfev), maxcv=float(kkt.feasibility), kkt=kkt,
-                                   state=state, qp_solvers=res.qp_solvers))
+            parts.append(RobotPart(x=xs[i], success=ok, status=status,
+                                   message=status.message, nit=nit, nfev=nfev,
+                                   maxcv=float(kkt.feasibility), kkt=kkt, state=state,
+                                   qp_solvers=res.qp_solvers))
         return parts
