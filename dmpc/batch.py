@@ -56,7 +56,9 @@ from sqpkit.hessian import (CONVEXIFY_ABS, CONVEXIFY_REL, POWELL_DAMPING, QN_DIV
 from sqpkit.qp import QPAnswer, QPData
 from sqpkit.qp.daqp_ import DAQP_INF, SENSE_EQUALITY, DaqpBackend
 
+from .cost import _lower, _qmax
 from .errors import ConfigError
+from .model import _mask
 from .problem import LocalProblem, _box
 
 __all__ = ["BlockQuasiNewton", "BlockHessian", "BlockQP", "BatchProblem", "BatchSolver",
@@ -111,6 +113,14 @@ def batch_obstacle(solver: Any, exchange: str) -> Optional[str]:
 
 
 # ---------------------------------------------------------------------------- the Hessian
+#: the reductions and products of the hot loops without their Python-level wrappers (the same
+#: computations: ``np.einsum``'s C routine, ``ndarray.any`` / ``all``'s ufunc reductions)
+_any, _all = np.logical_or.reduce, np.logical_and.reduce
+try:
+    from numpy._core.multiarray import c_einsum as _einsum  # (NumPy >= 2)
+except ImportError:  # pragma: no cover - another NumPy layout
+    _einsum = np.einsum
+
 class Handoff:
     """The last block-diagonal matrix a batch's Hessian strategy made, with its blocks (an
     (R, b, b) array): :class:`BlockQP` solves a QP whose matrix *is* that matrix with these
@@ -119,6 +129,11 @@ class Handoff:
     def __init__(self) -> None:
         self.P: Optional[np.ndarray] = None
         self.blocks: Optional[np.ndarray] = None
+        #: the warm-start matrix of the next solve and its blocks (BatchSolver.warm_start)
+        self.warm: Optional[np.ndarray] = None
+        self.warm_blocks: Optional[np.ndarray] = None
+        #: arrays reused from solve to solve (the stacked BFGS's QP matrices, by shape)
+        self.buffers: dict = {}
 
     def give(self, P: np.ndarray, blocks: np.ndarray) -> None:
         self.P, self.blocks = P, blocks
@@ -126,6 +141,13 @@ class Handoff:
     def blocks_of(self, P: Any) -> Optional[np.ndarray]:
         """The blocks of ``P`` if it is the last matrix given, else None."""
         return self.blocks if P is self.P and self.P is not None else None
+
+    def give_warm(self, B: np.ndarray, blocks: np.ndarray) -> None:
+        self.warm, self.warm_blocks = B, blocks
+
+    def warm_blocks_of(self, B: Any) -> Optional[np.ndarray]:
+        """The blocks of the warm-start matrix ``B`` if it is the one given, else None."""
+        return self.warm_blocks if B is self.warm and B is not None else None
 
 
 class BlockQuasiNewton(sqpkit.HessianStrategy):
@@ -187,7 +209,8 @@ class BlockQuasiNewton(sqpkit.HessianStrategy):
             raise ValueError(f"BlockQuasiNewton has blocks for n = {self.n}; the problem has "
                              f"n = {n}.")
         if self.stacked:
-            self.blocks = [_StackedBFGS(len(self.sizes), self.sizes[0], B0)]
+            self.blocks = [_StackedBFGS(len(self.sizes), self.sizes[0], B0,
+                                        self.handoff.warm_blocks_of(B0), self.handoff.buffers)]
             return
         self.blocks = []
         for sl in self.slices:
@@ -240,7 +263,7 @@ class BlockQuasiNewton(sqpkit.HessianStrategy):
         if not self.blocks:
             return None
         if self.stacked:
-            return self.blocks[0].matrix()
+            return self.blocks[0].fresh_matrix()
         B = np.zeros((self.n, self.n))
         for sl, blk in zip(self.slices, self.blocks):
             B[sl, sl] = blk.B
@@ -254,42 +277,81 @@ class _StackedBFGS(_Restarts):
     (R, b, b) array and updated together: the arithmetic of ``sqpkit.BFGS.update`` per block,
     in a few stacked products instead of a Python loop over the blocks."""
 
-    def __init__(self, R: int, b: int, B0: Optional[np.ndarray]):
+    def __init__(self, R: int, b: int, B0: Optional[np.ndarray],
+                 blocks: Optional[np.ndarray] = None, buffers: Optional[dict] = None):
+        """``blocks``: the blocks of ``B0`` when the caller has them, shape (R, b, b);
+        ``buffers``: where the QP matrices' two buffers are kept from one solve to the next
+        (their blocks off the diagonal stay zero)."""
         self.R, self.b = R, b
         self.damping = POWELL_DAMPING
-        self.B = np.empty((R, b, b))
-        self.first = np.ones(R, dtype=bool)
         self.resets = np.zeros(R, dtype=int)
         self.n_resets = 0
         self._just_reset = False
         self._short_steps = 0
-        self._eye = np.eye(b)
-        self._ar = np.arange(R)
-        self._di = np.arange(b)
+        # what depends on (R, b) only, kept in ``buffers`` from one solve to the next: the
+        # matrices handed to the QP (two buffers used in turn, whose blocks off the diagonal
+        # stay zero: the QP of an iteration is done with its matrix when the next iteration
+        # asks for one), the scratch of the update, the identity and the indices
+        pool = {} if buffers is None else buffers
+        kept = pool.get((R, b))
+        if kept is None:
+            kept = pool[(R, b)] = (np.zeros((R, b, R, b)), np.zeros((R, b, R, b)),
+                                   np.empty((R, b, b)), np.eye(b), np.arange(R), np.arange(b))
+        out0, out1 = kept[0], kept[1]
+        self._tmp: np.ndarray = kept[2]
+        self._eye: np.ndarray = kept[3]
+        self._ar: np.ndarray = kept[4]
+        self._di: np.ndarray = kept[5]
+        self._out: list[np.ndarray] = [out0, out1]
+        self._turn = 0
         if B0 is not None:
-            blocks = B0.reshape(R, b, R, b)[self._ar, :, self._ar, :]  # (R, b, b) copy
-            warm: np.ndarray = np.asarray(blocks.reshape(R, -1).any(axis=1))
-            self.B[warm] = blocks[warm]
+            if blocks is None:
+                blocks = B0.reshape(R, b, R, b)[self._ar, :, self._ar, :]  # (R, b, b) copy
+            warm: np.ndarray = _any(blocks.reshape(R, -1), axis=1)
+        else:
+            warm = np.zeros(R, dtype=bool)
+        if _all(warm):
+            assert blocks is not None
+            self.B = np.array(blocks, dtype=float)
+            self.first = np.zeros(R, dtype=bool)
+        else:
+            self.B = np.empty((R, b, b))
+            if blocks is not None:
+                self.B[warm] = blocks[warm]
             self.first = ~warm
-        self.B[self.first] = self._eye
+            self.B[self.first] = self._eye
+        self._any_first = bool(_any(self.first))
 
     def matrix(self) -> np.ndarray:
         """The block-diagonal matrix, dense (n, n); a diverged block starts again from the
         identity first (``sqpkit.HessianApproximation.matrix``)."""
-        diag = self.B[:, self._di, self._di]
-        bad = ~(diag.max(axis=1) <= QN_DIVERGED)  # (NaN too)
-        if bad.any():
-            self.B[bad] = self._eye
-            self.first[bad] = True
-            self.resets[bad] += 1
+        self._restart_diverged()
+        R, b = self.R, self.b
+        out = self._out[self._turn]
+        self._turn = 1 - self._turn
+        out[self._ar, :, self._ar, :] = self.B
+        return out.reshape(R * b, R * b)
+
+    def fresh_matrix(self) -> np.ndarray:
+        """:meth:`matrix` in a new array (one the caller keeps)."""
+        self._restart_diverged()
         R, b = self.R, self.b
         out = np.zeros((R, b, R, b))
         out[self._ar, :, self._ar, :] = self.B
         return out.reshape(R * b, R * b)
 
+    def _restart_diverged(self) -> None:
+        """A diverged block starts again from the identity."""
+        bad = ~(self.diagonal().max(axis=1) <= QN_DIVERGED)  # (NaN too)
+        if _any(bad):
+            self.B[bad] = self._eye
+            self.first[bad] = True
+            self._any_first = True
+            self.resets[bad] += 1
+
     def reset(self) -> None:
         """Every block back to its floored diagonal (``sqpkit.HessianApproximation.reset``)."""
-        d = np.abs(self.B[:, self._di, self._di])
+        d = np.abs(self.diagonal())
         floor = np.maximum(RESET_FLOOR_REL * d.max(axis=1), RESET_FLOOR_ABS)
         self.B[...] = 0.0
         self.B[:, self._di, self._di] = np.maximum(d, floor[:, None])
@@ -304,37 +366,45 @@ class _StackedBFGS(_Restarts):
         R, b = self.R, self.b
         S, Y = s.reshape(R, b), y.reshape(R, b)
         B = self.B
-        sy = np.einsum("kb,kb->k", S, Y)
-        f = self.first
-        if f.any():  # N&W eq. (6.20): the identity of a block rescaled before its first update
-            yy = np.einsum("kb,kb->k", Y, Y)
+        sy = _einsum("kb,kb->k", S, Y)
+        if self._any_first:  # N&W eq. (6.20): the identity of a block rescaled before its first
+            f = self.first   # update
+            yy = _einsum("kb,kb->k", Y, Y)
             sc = f & (sy > 0) & (yy > 0)
-            if sc.any():
+            if _any(sc):
                 B[sc] = (yy[sc] / sy[sc])[:, None, None] * self._eye
             self.first = np.zeros(R, dtype=bool)
-        BS = np.einsum("kij,kj->ki", B, S)
-        sBs = np.einsum("kb,kb->k", S, BS)
+            self._any_first = False
+        BS = _einsum("kij,kj->ki", B, S)
+        sBs = _einsum("kb,kb->k", S, BS)
         # (no np.errstate: every division and root below is of a positive number)
         ok = np.isfinite(sBs) & np.isfinite(sy) & (sBs > TINY)
         damp = ok & (sy < self.damping * sBs)
-        if damp.any():
+        if _any(damp):
             theta = np.where(damp, (1.0 - self.damping) * sBs / np.where(damp, sBs - sy, 1.0),
                              1.0)
             Y = theta[:, None] * Y + (1.0 - theta)[:, None] * BS
-            sy = np.einsum("kb,kb->k", S, Y)
+            sy = _einsum("kb,kb->k", S, Y)
         ok &= sy > TINY
-        if not ok.any():
+        if not _any(ok):
             return
         BSn = BS / np.sqrt(np.where(ok, sBs, 1.0))[:, None]
         Yn = Y / np.sqrt(np.where(ok, sy, 1.0))[:, None]
         # |B_ij| <= max diag B: every updated entry stays finite (sqpkit.BFGS's guard)
-        ok &= np.isfinite(B[:, self._di, self._di].max(axis=1)
-                          + np.einsum("kb,kb->k", BSn, BSn) + np.einsum("kb,kb->k", Yn, Yn))
-        if ok.all():
-            B -= BSn[:, :, None] * BSn[:, None, :]
-            B += Yn[:, :, None] * Yn[:, None, :]
-        elif ok.any():
+        ok &= np.isfinite(np.maximum.reduce(self.diagonal(), axis=1)
+                          + _einsum("kb,kb->k", BSn, BSn) + _einsum("kb,kb->k", Yn, Yn))
+        if _all(ok):
+            tmp = self._tmp
+            np.multiply(BSn[:, :, None], BSn[:, None, :], out=tmp)
+            B -= tmp
+            np.multiply(Yn[:, :, None], Yn[:, None, :], out=tmp)
+            B += tmp
+        elif _any(ok):
             B[ok] += Yn[ok, :, None] * Yn[ok, None, :] - BSn[ok, :, None] * BSn[ok, None, :]
+
+    def diagonal(self) -> np.ndarray:
+        """The blocks' diagonals, shape (R, b) (a view)."""
+        return self.B.reshape(self.R, -1)[:, ::self.b + 1]
 
 
 class BlockHessian(sqpkit.HessianStrategy):
@@ -434,19 +504,30 @@ class BlockQP(sqpkit.QPBackend):
         self.row_slices: list[slice] = []
         self.n = self.m = 0
         self.whole = 0  # QPs solved whole (another shape: the elastic QP)
+        self._blocks_key: Optional[tuple] = None
         #: the Hessian strategy's last matrix and its blocks (set by BatchSolver)
         self.handoff = Handoff()
 
     def set_blocks(self, slices: Sequence[slice], row_slices: Sequence[slice]) -> None:
         """The blocks of the next QPs: each block's variables and rows."""
+        key = tuple((sl.start, sl.stop, rs.start, rs.stop) for sl, rs in zip(slices, row_slices))
+        if key == self._blocks_key:
+            return
+        self._blocks_key = key
         self.slices, self.row_slices = list(slices), list(row_slices)
         self.n = self.slices[-1].stop if self.slices else 0
         self.m = self.row_slices[-1].stop if self.row_slices else 0
         # each block's entries of the stacked [bounds; rows] vectors (DAQP's order) and of the
         # stacked result vectors (the block's variables, then its rows)
-        self._take = [np.r_[np.arange(sl.start, sl.stop), self.n + np.arange(rs.start, rs.stop)]
+        self._take = [np.concatenate((np.arange(sl.start, sl.stop),
+                                      np.arange(self.n + rs.start, self.n + rs.stop)))
                       for sl, rs in zip(self.slices, self.row_slices)]
         self._sense = [np.zeros(t.size, dtype=np.intc) for t in self._take]
+        # a block without rows: its entries of the stacked vectors are its variables' (a slice,
+        # whose views DAQP takes as they are), its row Jacobian empty
+        self._take_of: list[Any] = [sl if rs.stop == rs.start else t
+                                    for sl, rs, t in zip(self.slices, self.row_slices, self._take)]
+        self._no_rows = [np.zeros((0, sl.stop - sl.start)) for sl in self.slices]
 
     def set_time_limit(self, seconds: Optional[float]) -> None:
         super().set_time_limit(seconds)
@@ -484,26 +565,31 @@ class BlockQP(sqpkit.QPBackend):
         bu = np.minimum(qp.up, DAQP_INF)
         bl = np.maximum(qp.lo, -DAQP_INF)
         eq = qp.lo[n:] == qp.up[n:]
-        any_eq = bool(eq.any())
+        any_eq = bool(_any(eq))
         warm = lam0 is not None and z0 is not None and lam0.shape == (m,) and z0.shape == (n,)
         dual = -np.concatenate((z0, lam0)) if warm else None
         opts = self.inner.options
-        out = np.empty(n + m)  # [x; lam_d of the rows]
-        zd = np.empty(n)
+        x = np.empty(n)
+        mult = np.empty(n + m)  # [z; lam] = -lam_d, stacked as sqpkit's check reads them
         P, C, q = qp.P, qp.C, qp.q
         given = self.handoff.blocks_of(P)
         t0 = time.perf_counter()
         for i, (sl, rs) in enumerate(zip(self.slices, self.row_slices)):
             b = sl.stop - sl.start
-            take = self._take[i]
+            take = self._take_of[i]
             sense = self._sense[i].copy()  # (DAQP may write its working set into it)
             if any_eq:
                 sense[b:][eq[rs]] = SENSE_EQUALITY
-            kw = opts if dual is None else {**opts, "dual_start": dual[take]}
+            if dual is None:
+                kw = opts
+            elif opts:
+                kw = {**opts, "dual_start": dual[take]}
+            else:
+                kw = {"dual_start": dual[take]}
             try:
                 H = np.ascontiguousarray(P[sl, sl]) if given is None else given[i]
-                xb, _, flag, info = daqp.solve(H, q[sl], np.ascontiguousarray(C[rs, sl]),
-                                               bu[take], bl[take], sense, **kw)
+                Ci = self._no_rows[i] if rs.stop == rs.start else np.ascontiguousarray(C[rs, sl])
+                xb, _, flag, info = daqp.solve(H, q[sl], Ci, bu[take], bl[take], sense, **kw)
             except Exception as err:  # noqa: BLE001 - a backend failure is a status
                 return QPAnswer(False, backend=self.name, solve_time=time.perf_counter() - t0,
                                 extras={"block": sl, "error": f"{type(err).__name__}: {err}"})
@@ -511,17 +597,22 @@ class BlockQP(sqpkit.QPBackend):
                 return QPAnswer(False, backend=self.name, solve_time=time.perf_counter() - t0,
                                 extras={"block": sl, "exitflag": flag})
             lam_d = info["lam"]
-            out[sl] = xb
-            zd[sl] = lam_d[:b]
-            out[n + rs.start:n + rs.stop] = lam_d[b:]
-        mult = np.empty(n + m)  # [z; lam], stacked as sqpkit's check of the answer reads it
-        np.negative(zd, out=mult[:n])
-        np.negative(out[n:], out=mult[n:])
-        return QPAnswer(True, x=out[:n], lam=mult[n:], z=mult[:n], backend=self.name,
+            x[sl] = xb
+            np.negative(lam_d[:b], out=mult[sl])
+            if b < lam_d.size:
+                np.negative(lam_d[b:], out=mult[n + rs.start:n + rs.stop])
+        return QPAnswer(True, x=x, lam=mult[n:], z=mult[:n], backend=self.name,
                         solve_time=time.perf_counter() - t0, stacked=mult)
 
 
 # ---------------------------------------------------------------------------- the problem
+_NO_INT = np.zeros(0, dtype=int)
+_NO_FLOAT = np.zeros(0)
+_NO_COMPLEX = np.zeros(0, dtype=complex)
+for _a in (_NO_INT, _NO_FLOAT, _NO_COMPLEX):
+    _a.setflags(write=False)
+
+
 class _Stacked:
     """The local costs, collision penalties and collision rows of several robots evaluated
     together, vectorised over the robots: the formulas of :mod:`dmpc.cost` (closed-form
@@ -529,14 +620,11 @@ class _Stacked:
     robots' consensus terms padded with zero weights to the largest count. Cached per ``x``."""
 
     def __init__(self, lps: Sequence[LocalProblem]):
-        from .cost import _lower, _qmax
-        from .model import _mask
-
         self.R, self.Np, self.Ts = len(lps), lps[0].horizon, lps[0].Ts
         self.n = 3 * self.Np
         K = self.Np + 1
         T = max(lp.cost.targets.shape[0] for lp in lps)
-        self.X0 = np.stack([lp.x_init for lp in lps])
+        self.X0 = np.array([lp.x_init for lp in lps], dtype=float)
         self.z0 = self.X0[:, 0] + 1j * self.X0[:, 1]
         self.tgt = np.zeros((self.R, T, K, 3))
         self.Wd = np.zeros((self.R, T, K, 3))
@@ -544,41 +632,53 @@ class _Stacked:
             t = lp.cost.targets.shape[0]
             self.tgt[r, :t] = lp.cost.targets
             self.Wd[r, :t] = lp.cost._Wd
-        self.Rd2 = 2.0 * np.stack([np.asarray(lp.cost._Rdiag) for lp in lps])[:, None, :]
+        self.Rd2 = 2.0 * np.array([lp.cost._Rdiag for lp in lps], dtype=float)[:, None, :]
         pen = [(r, lp.cost) for r, lp in enumerate(lps) if lp.cost.others is not None]
         if pen:
-            cnt = [c.other_steps.size for _, c in pen]
-            self.pr = np.repeat([r for r, _ in pen], cnt)
+            cnt = np.array([c.other_steps.size for _, c in pen])
+            self.pr = np.repeat(np.array([r for r, _ in pen]), cnt)
             self.pk = np.concatenate([c.other_steps for _, c in pen])
             self.poc = np.concatenate([c._oc for _, c in pen])
-            self.pds = np.repeat([c.d_safe for _, c in pen], cnt).astype(float)
-            self.pw = np.repeat([c.penalty_weight for _, c in pen], cnt).astype(float)
+            self.pds = np.repeat(np.array([c.d_safe for _, c in pen], dtype=float), cnt)
+            self.pw = np.repeat(np.array([c.penalty_weight for _, c in pen], dtype=float), cnt)
         else:
             self.pr = self.pk = np.zeros(0, dtype=int)
             self.poc, self.pds, self.pw = np.zeros(0, complex), np.zeros(0), np.zeros(0)
         col = [(r, lp.collision) for r, lp in enumerate(lps) if lp.collision is not None]
         if col:
-            cnt = [c.m for _, c in col]
-            self.cr = np.repeat([r for r, _ in col], cnt)
+            cnt = np.array([c.m for _, c in col])
+            self.cr = np.repeat(np.array([r for r, _ in col]), cnt)
             self.ck = np.concatenate([c.steps for _, c in col])
             self.coc = np.concatenate([c._oc for _, c in col])
-            self.cds2 = np.repeat([c._ds2 for _, c in col], cnt).astype(float)
+            self.cds2 = np.repeat(np.array([c._ds2 for _, c in col], dtype=float), cnt)
         else:
-            self.cr = self.ck = np.zeros(0, dtype=int)
-            self.coc, self.cds2 = np.zeros(0, complex), np.zeros(0)
-        self.cM = _mask(self.Np)[self.ck]
-        self.m = self.cr.size
-        # for the Hessians: Gauss-Newton weights 2 sum_terms W (R, K * 3), the effort's
-        # diagonal 2 R (R, n), the rollout's masks
-        self.wflat = 2.0 * self.Wd.sum(axis=1).reshape(self.R, -1)
-        self.hu = np.tile(self.Rd2[:, 0, :], (1, self.Np))
-        self._di = np.arange(self.n)
+            self.cr = self.ck = _NO_INT
+            self.coc, self.cds2 = _NO_COMPLEX, _NO_FLOAT
         self.M = _mask(self.Np)
+        self.cM = self.M[self.ck]
+        self.m = self.cr.size
+        self._di = np.arange(self.n)
         self.L = _lower(self.Np)
         self.Q = _qmax(self.Np)
         self._pen: Any = None
+        self._wflat: Optional[np.ndarray] = None
+        self._hu: Optional[np.ndarray] = None
         self._key: Optional[bytes] = None
         self._g: Optional[np.ndarray] = None
+
+    @property
+    def wflat(self) -> np.ndarray:
+        """Gauss-Newton weights ``2 sum_terms W``, shape (R, K * 3) (for the Hessians)."""
+        if self._wflat is None:
+            self._wflat = 2.0 * self.Wd.sum(axis=1).reshape(self.R, -1)
+        return self._wflat
+
+    @property
+    def hu(self) -> np.ndarray:
+        """The effort's diagonal ``2 R``, shape (R, n) (for the Hessians)."""
+        if self._hu is None:
+            self._hu = np.tile(self.Rd2[:, 0, :], (1, self.Np))
+        return self._hu
 
     @classmethod
     def of(cls, lps: Sequence[LocalProblem]) -> Optional["_Stacked"]:
@@ -606,7 +706,7 @@ class _Stacked:
         E *= Ts
         z = np.empty((R, Np + 1), dtype=complex)
         z[:, 0] = 0.0
-        (E * (U[:, :, 0] + 1j * U[:, :, 1])).cumsum(axis=1, out=z[:, 1:])
+        (E * U[:, :, :2].view(complex)[:, :, 0]).cumsum(axis=1, out=z[:, 1:])  # (u_x + i u_y)
         z += self.z0[:, None]
         X[:, :, 0] = z.real
         X[:, :, 1] = z.imag
@@ -626,7 +726,7 @@ class _Stacked:
             viol = np.maximum(self.pds - dist, 0.0)
             f += float((self.pw * viol) @ viol)
             act = viol > 0
-            if act.any():
+            if _any(act):
                 nrm = d[act] / dist[act]
                 g = (-2.0 * self.pw[act]) * viol[act] * nrm
                 np.add.at(gX[:, :, 0], (self.pr[act], self.pk[act]), g.real)
@@ -645,18 +745,24 @@ class _Stacked:
         self._at(x)
         if self._g is None:
             gX, z, E, Ts = self._gX, self._z, self._E, self.Ts
-            gp = gX[:, 1:, 0] + 1j * gX[:, 1:, 1]  # (R, Np)
+            z1 = z[:, 1:]
+            # reversed in time, for the adjoint's cumulative sums (A[:, ::-1] of the formulas)
             A = np.empty((self.R, self.Np, 3), dtype=complex)
-            A[:, :, 0] = gp
-            A[:, :, 1] = np.conj(gp) * z[:, 1:]
-            A[:, :, 2] = gX[:, 1:, 2]
-            C = A[:, ::-1].cumsum(axis=1)[:, ::-1]
+            gp = A[:, ::-1, 0]
+            gp.real = gX[:, 1:, 0]  # gp = gX_x + i gX_y, (R, Np)
+            gp.imag = gX[:, 1:, 1]
+            np.multiply(np.conj(gp), z1, out=A[:, ::-1, 1])
+            A[:, ::-1, 2] = gX[:, 1:, 2]
+            C = A.cumsum(axis=1)[:, ::-1]
             cG = np.conj(C[:, :, 0])
             P = cG * E
             out = np.empty((self.R, self.Np, 3))
             out[:, :, 0] = P.real
-            out[:, :, 1] = -P.imag
-            out[:, :, 2] = Ts * (C[:, :, 2].real - (C[:, :, 1] - cG * z[:, 1:]).imag)
+            np.negative(P.imag, out=out[:, :, 1])
+            cG *= z1
+            np.subtract(C[:, :, 1], cG, out=cG)
+            np.subtract(C[:, :, 2].real, cG.imag, out=out[:, :, 2])
+            out[:, :, 2] *= Ts
             out += self.Rd2 * self._U
             self._g = out.reshape(-1)
         return self._g.copy()
@@ -751,6 +857,34 @@ class _Stacked:
         return H
 
 
+#: layouts a BatchSolver keeps (one per distinct sizes, row counts and bounds)
+_LAYOUTS_KEPT = 64
+
+
+class _Layout:
+    """Where each robot's variables and rows are in the stacked problem, the stacked bounds and
+    what the per-robot KKT test needs of them (read-only arrays)."""
+
+    def __init__(self, sizes: Sequence[int], rows: Sequence[int], lb: np.ndarray,
+                 ub: np.ndarray):
+        ends = np.cumsum(sizes)
+        self.n = int(ends[-1])
+        self.slices = [slice(int(e - b), int(e)) for b, e in zip(sizes, ends)]
+        rends = np.cumsum(rows)
+        self.m = int(rends[-1])
+        self.row_slices = [slice(int(e - r), int(e)) for r, e in zip(rows, rends)]
+        self.lb, self.ub = lb, ub
+        # for the per-robot KKT test: max(1, |bound|) (1 where infinite), each row's robot
+        self.lb_scale, self.ub_scale = (np.where(np.isfinite(v), np.maximum(1.0, np.abs(v)),
+                                                 1.0) for v in (lb, ub))
+        self.row_owner = np.repeat(np.arange(len(sizes)), rows)
+        self.equal = len(set(sizes)) == 1
+        self.starts = np.array([sl.start for sl in self.slices])
+        for a in (lb, ub, self.lb_scale, self.ub_scale, self.row_owner, self.starts):
+            a.setflags(write=False)
+        self.box = _box(lb, ub)
+
+
 class BatchProblem:
     """The stacked NLP of several robots' local problems (see the module docstring).
 
@@ -762,6 +896,9 @@ class BatchProblem:
         Evaluate the robots' functions together, vectorised over the robots
         (:class:`_Stacked`; the same functions, summed in another order), where their structure
         allows it (default); False: robot by robot with each problem's own functions.
+    layouts : dict, optional
+        Where the layout of the stacked problem (slices, bounds and their scales) is kept from
+        one batch to the next, by sizes, row counts and bounds (BatchSolver's).
 
     Attributes
     ----------
@@ -774,34 +911,38 @@ class BatchProblem:
     x0, lb, ub : ndarray, shape (n,)
     """
 
-    def __init__(self, lps: Sequence[LocalProblem], stacked: bool = True):
+    def __init__(self, lps: Sequence[LocalProblem], stacked: bool = True,
+                 layouts: Optional[dict] = None):
         self.lps = list(lps)
-        sizes = [lp.n for lp in self.lps]
-        ends = np.cumsum(sizes)
-        self.n = int(ends[-1])
-        self.slices = [slice(int(e - b), int(e)) for b, e in zip(sizes, ends)]
-        rows = [lp.collision.m if lp.collision is not None else 0 for lp in self.lps]
-        rends = np.cumsum(rows)
-        self.m = int(rends[-1])
-        self.row_slices = [slice(int(e - r), int(e)) for r, e in zip(rows, rends)]
+        sizes = tuple(lp.n for lp in self.lps)
+        rows = tuple(lp.collision.m if lp.collision is not None else 0 for lp in self.lps)
+        lb = np.concatenate([lp.lb for lp in self.lps])
+        ub = np.concatenate([lp.ub for lp in self.lps])
+        # what depends only on the sizes, the row counts and the bounds (the same from one step
+        # to the next in a closed loop): kept in ``layouts`` when given (BatchSolver's)
+        key = (sizes, rows, lb.tobytes(), ub.tobytes())
+        lay = layouts.get(key) if layouts is not None else None
+        if lay is None:
+            lay = _Layout(sizes, rows, lb, ub)
+            if layouts is not None:
+                if len(layouts) >= _LAYOUTS_KEPT:
+                    layouts.clear()
+                layouts[key] = lay
+        self.n, self.m = lay.n, lay.m
+        self.slices, self.row_slices = lay.slices, lay.row_slices
+        self.lb, self.ub = lay.lb, lay.ub
+        self._lb_scale, self._ub_scale = lay.lb_scale, lay.ub_scale
+        self._row_owner, self._equal, self._starts = lay.row_owner, lay.equal, lay.starts
         self._with_rows = [(i, lp) for i, lp in enumerate(self.lps) if lp.collision is not None]
         #: the robots' functions evaluated together (NumPy over the robots), when they share
         #: horizon, sampling time and diagonal weights; else robot by robot
         self.stacked = _Stacked.of(self.lps) if stacked else None
         self.x0 = np.concatenate([lp.x0 for lp in self.lps])
-        self.lb = np.concatenate([lp.lb for lp in self.lps])
-        self.ub = np.concatenate([lp.ub for lp in self.lps])
-        # for the per-robot KKT test: max(1, |bound|) (1 where infinite), each row's robot
-        self._lb_scale, self._ub_scale = (np.where(np.isfinite(v), np.maximum(1.0, np.abs(v)),
-                                                   1.0) for v in (self.lb, self.ub))
-        self._row_owner = np.repeat(np.arange(len(self.lps)), rows)
-        self._equal = len(set(sizes)) == 1
-        self._starts = np.array([sl.start for sl in self.slices])
         cons = []
         if self.m:
             cons = [{"type": "ineq", "fun": self.cons, "jac": self.cons_jac}]
-        self.problem = sqpkit.Problem(self.fun, self.n, jac=self.jac,
-                                      bounds=_box(self.lb, self.ub), constraints=cons)
+        self.problem = sqpkit.Problem(self.fun, self.n, jac=self.jac, bounds=lay.box,
+                                      constraints=cons)
 
     def fun(self, x: np.ndarray) -> float:
         """Sum of the local costs."""
@@ -869,7 +1010,7 @@ class BatchProblem:
     def _per_robot(self, v: np.ndarray) -> np.ndarray:
         """The largest entry of each robot's variables in ``v`` (shape (n,)), shape (R,)."""
         if self._equal:
-            return v.reshape(len(self.lps), -1).max(axis=1)
+            return np.maximum.reduce(v.reshape(len(self.lps), -1), axis=1)
         return np.maximum.reduceat(v, self._starts)
 
     def robot_kkts_each(self, x: np.ndarray, lam: np.ndarray, z: np.ndarray) -> list:
@@ -951,6 +1092,7 @@ class BatchSolver:
         self.quasi_newton_init = s.quasi_newton_init
         self.batches = 0
         self.batch_failures = 0
+        self._layouts: dict = {}
         #: ``SQPResult.time`` of the last batched solve (None before one, or when it raised)
         self.last_time: Optional[dict] = None
 
@@ -962,9 +1104,12 @@ class BatchSolver:
         n = sum(lp.n for lp in lps)
         qn = isinstance(self.hessian, BlockQuasiNewton)  # (a BlockHessian takes no matrix)
         B = np.zeros((n, n)) if qn else None
+        # the blocks of B, when the robots' blocks are of one size (the stacked BFGS reads them)
+        sizes = {lp.n for lp in lps}
+        W = np.zeros((len(lps), lps[0].n, lps[0].n)) if qn and len(sizes) == 1 else None
         lam, z, d = [], [], []
         o = 0
-        for lp, p in zip(lps, prev):
+        for r, (lp, p) in enumerate(zip(lps, prev)):
             sl = slice(o, o + lp.n)
             o += lp.n
             st = getattr(p, "state", None) if p is not None else None
@@ -972,6 +1117,11 @@ class BatchSolver:
             Bi = st.sized("B", (lp.n, lp.n)) if st is not None and qn else None
             if B is None:
                 pass
+            elif W is not None:
+                if Bi is not None:
+                    W[r] = Bi
+                elif self.quasi_newton_init == "gauss-newton":
+                    W[r] = lp.cost.hess_gn(lp.x0)
             elif Bi is not None:
                 B[sl, sl] = Bi
             elif self.quasi_newton_init == "gauss-newton":
@@ -982,8 +1132,19 @@ class BatchSolver:
             lam.append(np.zeros(m) if li is None else li)
             z.append(np.zeros(lp.n) if zi is None else zi)
             d.append(np.zeros(lp.n) if di is None else di)
-        return sqpkit.WarmStart(B=B, lam=np.concatenate(lam), z=np.concatenate(z),
-                                d=np.concatenate(d))
+        lam_a, z_a, d_a = np.concatenate(lam), np.concatenate(z), np.concatenate(d)
+        # (the parts come from the robots' previous solves, finite by construction, and from
+        # Gauss-Newton matrices: tested at once, the full test of WarmStart when one is not)
+        if W is not None:
+            assert B is not None
+            R, b = W.shape[0], W.shape[1]
+            ar = np.arange(R)
+            B.reshape(R, b, R, b)[ar, :, ar, :] = W
+            self.hessian.handoff.give_warm(B, W)
+        if not (_all(np.isfinite(lam_a)) and _all(np.isfinite(z_a)) and _all(np.isfinite(d_a))
+                and (B is None or _all(np.isfinite(B if W is None else W), axis=None))):
+            return sqpkit.WarmStart(B=B, lam=lam_a, z=z_a, d=d_a)  # (raises, naming the field)
+        return sqpkit.WarmStart.of_solve(B, lam_a, z_a, d_a)
 
     def solve(self, lps: Sequence[LocalProblem], prev: Sequence[Any]
               ) -> tuple[list[Optional[RobotPart]], Optional[BaseException], float]:
@@ -1003,7 +1164,7 @@ class BatchSolver:
         self.batches += 1
         self.last_time = None
         try:
-            bp = self.problem = BatchProblem(lps)
+            bp = self.problem = BatchProblem(lps, layouts=self._layouts)
             self.qp.set_blocks(bp.slices, bp.row_slices)
             res = self.sqp.solve(bp.problem, bp.x0, warm_start=self.warm_start(lps, prev))
             self.last_time = dict(res.time)
@@ -1015,6 +1176,25 @@ class BatchSolver:
             self.batch_failures += 1
         return parts, None, time.perf_counter() - t0
 
+    @staticmethod
+    def _robot_copies(bp: BatchProblem, x: np.ndarray, z: np.ndarray, d: Optional[np.ndarray],
+                      B: Optional[np.ndarray]) -> tuple[list, list, list, list]:
+        """Each robot's own copy of its part of ``x``, ``z``, ``d`` and its diagonal block of
+        ``B`` (None where ``d`` or ``B`` is None): with blocks of one size one copy of each
+        array for all robots, each robot's part a disjoint row of it."""
+        R = len(bp.slices)
+        if bp._equal:
+            b = bp.slices[0].stop
+            xs, zs = list(x.reshape(R, b).copy()), list(z.reshape(R, b).copy())
+            ds = [None] * R if d is None else list(d.reshape(R, b).copy())
+            Bs = [None] * R if B is None else \
+                list(B.reshape(R, b, R, b)[np.arange(R), :, np.arange(R), :])  # (a copy)
+            return xs, zs, ds, Bs
+        sls = bp.slices
+        return ([x[sl].copy() for sl in sls], [z[sl].copy() for sl in sls],
+                [None if d is None else d[sl].copy() for sl in sls],
+                [None if B is None else B[sl, sl].copy() for sl in sls])
+
     def _split(self, bp: BatchProblem, res: Any) -> list[Optional[RobotPart]]:
         """Each robot's part of ``res``, tested on its own (None: to be solved again)."""
         lam_all = res.multipliers[0] if bp.m else np.zeros(0)
@@ -1023,21 +1203,20 @@ class BatchSolver:
         budget = self.real_time and res.status in (sqpkit.Status.MAX_ITER,)
         parts: list[Optional[RobotPart]] = []
         kkts = bp.robot_kkts(res.x, lam_all, res.bound_multipliers)
+        xs, zs, ds, Bs = self._robot_copies(bp, res.x, res.bound_multipliers, d, B)
+        nit, nfev = int(res.nit), int(res.nfev)
         for i, kkt in enumerate(kkts):
-            sl, rs = bp.slices[i], bp.row_slices[i]
-            x = res.x[sl].copy()
-            lam, z = lam_all[rs].copy(), res.bound_multipliers[sl].copy()
             # the robot's own test decides (a KKT point of its problem whatever the batch's
             # status: the batch's best point with the multipliers returned with it)
             ok = bool(kkt.holds(self.tol, self.constraint_tol))
             if not ok and not budget:
                 parts.append(None)
                 continue
-            state = sqpkit.WarmStart.of_solve(None if B is None else B[sl, sl].copy(), lam, z,
-                                              None if d is None else d[sl].copy())
+            state = sqpkit.WarmStart.of_solve(Bs[i], lam_all[bp.row_slices[i]].copy(), zs[i],
+                                              ds[i])
             status = sqpkit.Status.SUCCESS if ok else res.status
-            parts.append(RobotPart(x=x, success=ok, status=status,
-                                   message=status.message, nit=int(res.nit),
-                                   nfev=int(res.nfev), maxcv=float(kkt.feasibility), kkt=kkt,
-                                   state=state, qp_solvers=res.qp_solvers))
+            parts.append(RobotPart(x=xs[i], success=ok, status=status,
+                                   message=status.message, nit=nit, nfev=nfev,
+                                   maxcv=float(kkt.feasibility), kkt=kkt, state=state,
+                                   qp_solvers=res.qp_solvers))
         return parts
