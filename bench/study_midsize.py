@@ -11,7 +11,10 @@ Peers, each as an expert would run it (tolerances stated in the result file):
   (``max_iter`` 200, 3000 on the limited-memory path, ``tol`` 1e-6, ``constraint_tol`` 1e-8,
   ``sparse='auto'``); only
   ``max_time`` is set (the run's time-out less 5 s) so that a run that would be killed
-  returns its iterate and status instead;
+  returns its iterate and status instead; ``sqpkit-exact-tol1e-8``: ``sqpkit-exact`` with
+  ``tol`` 1e-8, IPOPT's tolerance (the matched setting: sqpkit's default 1e-6 stops a flat
+  problem such as BDEXP where its objective is still 1e-5 above the optimum, as IPOPT would at
+  its tolerance 1e-6), every other option at its default;
 * ``ipopt``: IPOPT (MUMPS) through CasADi on a CasADi SX graph of the *same* formulation
   (``CutestProblem.casadi_nlp``), so IPOPT gets exact Hessians by AD (a CasADi ``Callback``
   over the NumPy functions would leave IPOPT with limited-memory Hessians only, not how an
@@ -54,11 +57,17 @@ from . import study
 
 ROOT = study.REPO_ROOT
 
-PEERS = ("sqpkit-exact", "sqpkit-bfgs", "ipopt", "ipopt-lbfgs", "slsqp", "trust-constr")
+PEERS = ("sqpkit-exact", "sqpkit-exact-tol1e-8", "sqpkit-bfgs", "ipopt", "ipopt-lbfgs",
+         "slsqp", "trust-constr")
+#: sqpkit's configurations: peer -> (exact Hessian given, options beyond the defaults).
+SQPKIT_PEERS: dict[str, tuple[bool, dict[str, Any]]] = {
+    "sqpkit-exact": (True, {}), "sqpkit-exact-tol1e-8": (True, {"tol": 1e-8}),
+    "sqpkit-bfgs": (False, {})}
 #: The IPOPT configuration each sqpkit mode is held against: the exact Hessian against IPOPT's
 #: exact Hessian, the quasi-Newton default (no Hessian given) against IPOPT's limited-memory
 #: quasi-Newton, which is what IPOPT does when it is given no Hessian.
-IPOPT_PEER = {"sqpkit-exact": "ipopt", "sqpkit-bfgs": "ipopt-lbfgs"}
+IPOPT_PEER = {"sqpkit-exact": "ipopt", "sqpkit-exact-tol1e-8": "ipopt",
+              "sqpkit-bfgs": "ipopt-lbfgs"}
 #: The --quick run: three tiny problems (one per kind), in-process.
 QUICK = {"ARWHEAD": 12, "BDEXP": 12, "HAGER1": 10}
 SOLVED_FTOL = 1e-6
@@ -68,7 +77,7 @@ _IPOPT_QUIET = {"ipopt.print_level": 0, "print_time": 0, "ipopt.sb": "yes",
 
 
 # ---------------------------------------------------------------------- the worker side
-def _sqpkit(p: Any, exact: bool, max_time: float) -> dict[str, Any]:
+def _sqpkit(p: Any, exact: bool, max_time: float, options: dict[str, Any]) -> dict[str, Any]:
     import warnings
 
     import numpy as np
@@ -79,7 +88,7 @@ def _sqpkit(p: Any, exact: bool, max_time: float) -> dict[str, Any]:
     t0 = time.perf_counter()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
-        r = sqpkit.minimize(**kw, options={"max_time": max_time, "history": True})
+        r = sqpkit.minimize(**kw, options={"max_time": max_time, "history": True, **options})
     wall = time.perf_counter() - t0
     status = getattr(r.status, "name", r.status)
     return {"time": wall, "fun": float(r.fun), "x": np.asarray(r.x),
@@ -164,8 +173,9 @@ def worker(spec: dict[str, Any]) -> dict[str, Any]:
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     p = cutest.build(spec["name"], spec["size"])
     peer = spec["peer"]
-    if peer in ("sqpkit-exact", "sqpkit-bfgs"):
-        out = _sqpkit(p, peer == "sqpkit-exact", spec["max_time"])
+    if peer in SQPKIT_PEERS:
+        exact, options = SQPKIT_PEERS[peer]
+        out = _sqpkit(p, exact, spec["max_time"], options)
     elif peer in ("ipopt", "ref", "ipopt-lbfgs"):
         extra: dict[str, Any] = {"ipopt.bound_relax_factor": 0.0} if peer == "ref" else {}
         if peer == "ipopt-lbfgs":  # IPOPT given no Hessian: its L-BFGS (6 pairs, its default)
@@ -326,10 +336,11 @@ def summarise(runs: list[dict[str, Any]], refs: dict[str, dict[str, Any]],
                 f"{_fmt(statistics.median(times) if times else None)} | {_fmt(err, '.1e')} | "
                 f"{_fmt(r0.get('maxcv'), '.0e')} |")
     lines += ["", "## sqpkit fails where IPOPT solves", "",
-              "(sqpkit-exact against IPOPT with the exact Hessian, sqpkit-bfgs against IPOPT's "
+              "(sqpkit-exact and sqpkit-exact-tol1e-8 against IPOPT with the exact Hessian, "
+              "sqpkit-bfgs against IPOPT's "
               "limited-memory quasi-Newton where it ran, else its exact Hessian)", ""]
     for name in refs:
-        for p in ("sqpkit-exact", "sqpkit-bfgs"):
+        for p in SQPKIT_PEERS:
             ip = (groups.get((name, IPOPT_PEER[p])) or groups.get((name, "ipopt")) or [{}])[0]
             r = groups.get((name, p), [None])[0]
             if r is not None and ip.get("solved") and not r.get("solved"):
@@ -357,7 +368,8 @@ def notes(args: argparse.Namespace, done: int) -> list[str]:
         f"{args.timeout:.0f} s; a failed run is not repeated.",
         f"**Settings:** sqpkit default options (max_iter: 200, 3000 on the limited-memory path; "
         f"tol 1e-6, constraint_tol 1e-8, "
-        f"sparse 'auto'; max_time {args.timeout - 5:.0f} s); IPOPT tol 1e-8, max_iter "
+        f"sparse 'auto'; max_time {args.timeout - 5:.0f} s; `sqpkit-exact-tol1e-8`: tol 1e-8, "
+        f"IPOPT's); IPOPT tol 1e-8, max_iter "
         f"{args.max_iter}, MUMPS, exact Hessian (CasADi AD of the same formulation), and "
         f"`ipopt-lbfgs` with `hessian_approximation = limited-memory`; SLSQP ftol "
         f"1e-10, maxiter {args.max_iter}, up to n = {args.slsqp_max_n}; trust-constr gtol 1e-8, "

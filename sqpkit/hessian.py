@@ -51,6 +51,18 @@ RESET_AFTER = 5
 #: the reset matrix positive definite and its condition number below 1e8.
 RESET_FLOOR_REL = 1e-8
 RESET_FLOOR_ABS = 1e-12
+#: A Hessian without any curvature (every entry zero: a linear objective at zero multipliers,
+#: as at the first iterate of a cold start) is handed to the QP as :func:`convexify` makes it,
+#: the floor ``CONVEXIFY_ABS * I``: the LP step, right where the constraints bound it. Where they
+#: do not, that step is ~1e10 long and the line search fails along it (CATENARY's first step);
+#: then the zero Hessian's matrix becomes ``ZERO_SHIFT_FIRST * I`` (IPOPT's first ``delta_w``,
+#: Wächter & Biegler 2006, section 3.1) and the iterate is tried again, the shift times
+#: ZERO_SHIFT_GROWTH after each further failure, at most ZERO_SHIFT_TRIES times in a solve; the
+#: shift is kept for the solve's later zero Hessians (ours, after SLSQP's restart of its matrix
+#: when the line search fails).
+ZERO_SHIFT_FIRST = 1e-4
+ZERO_SHIFT_GROWTH = 100.0
+ZERO_SHIFT_TRIES = 8
 #: A quasi-Newton matrix with a diagonal entry above this has diverged (ours: SNOPT's
 #: "Unbounded step size" 1e18 as the scale of nonsense): it is restarted from the identity
 #: before it reaches the QP backend.
@@ -148,17 +160,37 @@ class Exact(HessianStrategy):
                 f"Exact(correction={correction!r}): choose from {self.CORRECTIONS}.")
         self.correction = correction
         self._correction: Any = None  # (the sparse path's InertiaCorrection, made per solve)
+        self.zero_shift = 0.0  # (0: none yet; see ZERO_SHIFT_FIRST)
+        self.n_zero_restarts = 0
+        self._last_H: Any = None  # (the last Hessian handed out, read after a failed search)
 
     def initialize(self, n: int, B0: np.ndarray | None = None) -> None:
         self._correction = None
+        self.zero_shift = 0.0
+        self.n_zero_restarts = 0
+        self._last_H = None
 
     def matrix(self, ev: Evaluator, it: Iterate, lam: np.ndarray) -> Any:
-        H = ev.hess_lagrangian(it.x, lam)
+        H = self._last_H = ev.hess_lagrangian(it.x, lam)
         if sp.issparse(H):  # the sparse path: convexified without densifying
+            if self.zero_shift and _no_curvature(H):
+                return self.zero_shift * sp.identity(H.shape[0], format="csc")
             return self._sparse_matrix(ev, it, lam, H)
         if not np.logical_and.reduce(np.isfinite(H), axis=None):
             return None
+        if self.zero_shift and _no_curvature(H):
+            return self.zero_shift * np.eye(H.shape[0])
         return convexify(H)
+
+    def restart_after_failed_search(self, all_nonfinite: bool) -> bool:
+        """A failed search along the step of a Hessian without curvature: raise its shift
+        (:data:`ZERO_SHIFT_FIRST`) and try the iterate again; any other failure stands."""
+        H, self._last_H = self._last_H, None
+        if H is None or self.n_zero_restarts >= ZERO_SHIFT_TRIES or not _no_curvature(H):
+            return False
+        self.zero_shift = self.zero_shift * ZERO_SHIFT_GROWTH or ZERO_SHIFT_FIRST
+        self.n_zero_restarts += 1
+        return True
 
     def _sparse_matrix(self, ev: Evaluator, it: Iterate, lam: np.ndarray, H: Any) -> Any:
         """The sparse path: the Hessian (at least-squares multipliers on a cold start's first
@@ -187,6 +219,11 @@ class Exact(HessianStrategy):
     def note_step(self, alpha: float) -> None:
         if self._correction is not None:  # (the sparse path)
             self._correction.note_step(alpha)
+
+
+def _no_curvature(H: Any) -> bool:
+    """Whether the (dense or sparse) Hessian ``H`` has no nonzero entry."""
+    return not (H.data.any() if sp.issparse(H) else H.any())
 
 
 class _Restarts:

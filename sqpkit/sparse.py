@@ -18,7 +18,9 @@ __all__ = ["InertiaCorrection", "active_rows", "as_sparse", "convexify_sparse",
 
 #: Shift of a sparse indefinite Hessian (N&W 2006, Algorithm 3.3, Cholesky with added multiple
 #: of the identity): the first try is ``-min(diag) + beta`` (0 if the diagonal is positive),
-#: then the shift doubles (at least ``beta``), ``beta = REG_BETA * max(1, max|diag|)`` ...
+#: then the shift doubles (at least ``beta``), ``beta = REG_BETA * max|diag|`` (the Hessian's
+#: own scale, so the step does not depend on the scale of the objective; ``||H||_inf`` when the
+#: diagonal is zero, 1 when ``H`` is) ...
 REG_BETA = 1e-3
 REG_GROWTH = 2.0
 #: ... at most this many factorisations (the shift is then 2^60 times beta: give up).
@@ -376,7 +378,9 @@ def regularize(H: Any) -> tuple[sp.csc_matrix, float]:
     n = H.shape[0]
     diag = H.diagonal()
     scale = float(np.abs(diag).max(initial=0.0))
-    beta = REG_BETA * max(scale, 1.0)  # (a zero diagonal still gets a shift of its own)
+    # (was max(scale, 1): a shift of 1e-3 where the Hessian had fallen to 1e-4 made BDEXP's
+    # steps gradient-like, ten times too short, and the solve took 134 iterations, not 12)
+    beta = REG_BETA * (scale or _inf_norm(H) or 1.0)
     tau = 0.0 if n == 0 or float(diag.min()) > 0.0 else -float(diag.min()) + beta
     eye = sp.identity(n, format="csc")
     for _ in range(REG_MAX_TRIES):
@@ -385,6 +389,11 @@ def regularize(H: Any) -> tuple[sp.csc_matrix, float]:
             return M, tau
         tau = max(REG_GROWTH * tau, beta)
     raise np.linalg.LinAlgError("no shift made the Hessian positive definite")
+
+
+def _inf_norm(H: sp.csc_matrix) -> float:
+    """``||H||_inf`` (the largest absolute row sum) of a sparse matrix."""
+    return float(np.max(np.asarray(abs(H).sum(axis=1)), initial=0.0))
 
 
 def _positive_definite(M: sp.csc_matrix, scale: float) -> bool:

@@ -114,6 +114,44 @@ def test_sqpkit_solves_to_the_known_value_with_small_kkt_residuals(name, size, e
     assert k.scaled_complementarity <= 1e-5
 
 
+#: CATENARY at N = 10 (n = 33): a tight IPOPT solve (tol 1e-12, bound_relax_factor 0; the
+#: bench's reference run, ``bench.study_midsize.worker`` with peer 'ref'), 23 iterations.
+CATENARY10_IPOPT = -3.015325774312351
+
+
+@pytest.mark.parametrize("N,sparse", [(10, False), (10, True), (100, False)])
+def test_catenary_from_a_zero_hessian_reaches_ipopts_value(N, sparse):
+    # linear objective and zero first multipliers: the Hessian of the Lagrangian is zero at
+    # x0 and the first LP step 1e10 long; the line search fails along it and the zero
+    # Hessian's shift (sqpkit.hessian.ZERO_SHIFT_FIRST) is raised. Before: LINESEARCH_FAILED
+    # after 1 iteration (N = 100, n = 303: the bench size).
+    p = cutest.PROBLEMS["CATENARY"][0](N)
+    r = sqpkit.minimize(**p.scipy_kwargs(hess=True), options={"sparse": sparse})
+    assert r.status is sqpkit.Status.SUCCESS, r.status
+    if N == 10:
+        assert abs(r.fun - CATENARY10_IPOPT) <= 1e-6 * abs(CATENARY10_IPOPT)
+    else:  # (the bench's reference value at N = 100, bench/results/midsize.md)
+        assert r.fun == pytest.approx(-30.2677814055, rel=1e-9)
+    k = _kkt(p, r)
+    assert k.scaled_stationarity <= 1e-6 and k.feasibility <= 1e-8
+    assert k.scaled_complementarity <= 1e-6
+
+
+@pytest.mark.parametrize("n", [12, 500])
+def test_bdexp_takes_newton_steps_to_its_optimum_zero(n):
+    # f >= 0 on x >= 0, and f(0) = 0: the optimum is 0. Near it the Hessian is positive
+    # semidefinite and singular, of scale 1e-4; the sparse path's shift was 1e-3 absolute,
+    # which cut the steps to a tenth: MAX_ITER 200 at f = 2e-5 (n = 500, tol 1e-8), 134
+    # iterations at the default tol. With the shift relative to the Hessian: 17 and 12.
+    p = cutest.build("BDEXP", n)
+    r = sqpkit.minimize(**p.scipy_kwargs(hess=True), options={"sparse": True, "tol": 1e-8})
+    assert r.status is sqpkit.Status.SUCCESS, r.status
+    assert 0.0 <= r.fun <= 1e-6 and r.nit <= 25
+    assert _kkt(p, r).scaled_stationarity <= 1e-8
+    r = sqpkit.minimize(**p.scipy_kwargs(hess=True), options={"sparse": True})
+    assert r.status is sqpkit.Status.SUCCESS and r.nit <= 20
+
+
 @pytest.mark.parametrize("name", ["GENROSE", "TRIDIA", "BDQRTIC"])
 def test_limited_memory_path_solves_with_its_budgets(name):
     # the bench sizes (n = 200-500): L-BFGS with the path's defaults, max_iter 3000 (GENROSE
