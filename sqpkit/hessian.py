@@ -56,10 +56,11 @@ RESET_FLOOR_ABS = 1e-12
 #: the floor ``CONVEXIFY_ABS * I``: the LP step, right where the constraints bound it. Where they
 #: do not, that step is ~1e10 long and the line search fails along it (CATENARY's first step);
 #: then the zero Hessian's matrix becomes ``ZERO_SHIFT_FIRST * I`` (IPOPT's first ``delta_w``,
-#: Wächter & Biegler 2006, section 3.1) and the iterate is tried again, the shift times
-#: ZERO_SHIFT_GROWTH after each further failure, at most ZERO_SHIFT_TRIES times in a solve; the
-#: shift is kept for the solve's later zero Hessians (ours, after SLSQP's restart of its matrix
-#: when the line search fails).
+#: Wächter & Biegler 2006, section 3.1), at least ZERO_SHIFT_GROWTH times the shift that failed
+#: (the sparse path's corrections give a zero Hessian 1e-3 * I), and the iterate is tried again,
+#: the shift times ZERO_SHIFT_GROWTH after each further failure, at most ZERO_SHIFT_TRIES times in
+#: a solve; the shift is kept for the solve's later zero Hessians (ours, after SLSQP's restart of
+#: its matrix when the line search fails).
 ZERO_SHIFT_FIRST = 1e-4
 ZERO_SHIFT_GROWTH = 100.0
 ZERO_SHIFT_TRIES = 8
@@ -162,33 +163,41 @@ class Exact(HessianStrategy):
         self._correction: Any = None  # (the sparse path's InertiaCorrection, made per solve)
         self.zero_shift = 0.0  # (0: none yet; see ZERO_SHIFT_FIRST)
         self.n_zero_restarts = 0
-        self._last_H: Any = None  # (the last Hessian handed out, read after a failed search)
+        self._zero_used = 0.0  # (the shift of the last matrix when its Hessian was zero, else 0)
 
     def initialize(self, n: int, B0: np.ndarray | None = None) -> None:
         self._correction = None
         self.zero_shift = 0.0
         self.n_zero_restarts = 0
-        self._last_H = None
+        self._zero_used = 0.0
 
     def matrix(self, ev: Evaluator, it: Iterate, lam: np.ndarray) -> Any:
-        H = self._last_H = ev.hess_lagrangian(it.x, lam)
+        H = ev.hess_lagrangian(it.x, lam)
+        zero = _no_curvature(H)
+        M = self._matrix(ev, it, lam, H, zero)
+        # (a scalar, no reference: the matrices' lifetimes are as without it)
+        self._zero_used = float(np.max(M.diagonal(), initial=0.0)) if zero and M is not None \
+            else 0.0
+        return M
+
+    def _matrix(self, ev: Evaluator, it: Iterate, lam: np.ndarray, H: Any, zero: bool) -> Any:
         if sp.issparse(H):  # the sparse path: convexified without densifying
-            if self.zero_shift and _no_curvature(H):
+            if self.zero_shift and zero:
                 return self.zero_shift * sp.identity(H.shape[0], format="csc")
             return self._sparse_matrix(ev, it, lam, H)
         if not np.logical_and.reduce(np.isfinite(H), axis=None):
             return None
-        if self.zero_shift and _no_curvature(H):
+        if self.zero_shift and zero:
             return self.zero_shift * np.eye(H.shape[0])
         return convexify(H)
 
     def restart_after_failed_search(self, all_nonfinite: bool) -> bool:
         """A failed search along the step of a Hessian without curvature: raise its shift
         (:data:`ZERO_SHIFT_FIRST`) and try the iterate again; any other failure stands."""
-        H, self._last_H = self._last_H, None
-        if H is None or self.n_zero_restarts >= ZERO_SHIFT_TRIES or not _no_curvature(H):
+        used, self._zero_used = self._zero_used, 0.0  # (the matrix was used * I)
+        if not used or self.n_zero_restarts >= ZERO_SHIFT_TRIES:
             return False
-        self.zero_shift = self.zero_shift * ZERO_SHIFT_GROWTH or ZERO_SHIFT_FIRST
+        self.zero_shift = max(ZERO_SHIFT_FIRST, ZERO_SHIFT_GROWTH * used)
         self.n_zero_restarts += 1
         return True
 
@@ -222,8 +231,11 @@ class Exact(HessianStrategy):
 
 
 def _no_curvature(H: Any) -> bool:
-    """Whether the (dense or sparse) Hessian ``H`` has no nonzero entry."""
-    return not (H.data.any() if sp.issparse(H) else H.any())
+    """Whether the (dense or sparse) Hessian ``H`` has no nonzero entry (a dense one: its
+    diagonal first, O(n), where a Hessian with curvature nearly always shows it)."""
+    if sp.issparse(H):
+        return not H.data.any()
+    return not H.diagonal().any() and not H.any()
 
 
 class _Restarts:

@@ -46,7 +46,8 @@ def test_zero_hessian_shift_is_raised_after_each_failed_search_and_kept(sparse):
     for _ in range(HS.ZERO_SHIFT_TRIES):
         assert ex.restart_after_failed_search(False)
         shifts.append(as_array(ex.matrix(_Ev(Z), _It(), lam))[0, 0])
-    assert shifts[0] == HS.ZERO_SHIFT_FIRST
+    # the first raised shift: IPOPT's first delta_w, above the one that failed
+    assert shifts[0] == max(HS.ZERO_SHIFT_FIRST, HS.ZERO_SHIFT_GROWTH * first)
     np.testing.assert_allclose(np.diff(np.log(shifts)), np.log(HS.ZERO_SHIFT_GROWTH))
     assert not ex.restart_after_failed_search(False)  # the budget is spent
     # a Hessian with curvature is convexified as before, the shift stays for zero ones
