@@ -42,10 +42,12 @@ __all__ = ["LBFGS", "CompactBFGS", "LBFGS_MEMORY", "LBFGS_MAX_ITER", "LBFGS_STAL
 #: Pairs kept (N&W 2006, section 7.2: "values of m between 3 and 20" are typical; 10 is the
 #: default of L-BFGS-B, Zhu, Byrd, Lu & Nocedal 1997, and of scipy's L-BFGS-B ``maxcor``).
 LBFGS_MEMORY = 10
-#: The iteration budget of ``max_iter=None`` on the limited-memory path (IPOPT's default
-#: ``max_iter``; SciPy's L-BFGS-B allows 15 000): measured on ``sqpkit.testing.cutest``, the
-#: L-BFGS runs that converge take up to ~850 iterations there (GENROSE 493, FLETCHCR 852).
-LBFGS_MAX_ITER = 3000
+#: The iteration budget of ``max_iter=None`` on the limited-memory path (between IPOPT's default
+#: ``max_iter``, 3000, and SciPy's L-BFGS-B's, 15 000): measured on ``sqpkit.testing.cutest``,
+#: the L-BFGS runs that converge take up to ~3400 iterations there (GENROSE 493, FLETCHCR 1000,
+#: NONDQUAR 3388, whose minimiser is singular: SciPy's L-BFGS-B, memory 10 and a Wolfe search,
+#: takes 3424 to its gtol 1e-6).
+LBFGS_MAX_ITER = 10000
 #: ``stall_iter=None`` on the limited-memory path: L-BFGS's optimality measure falls unevenly,
 #: so 3 iterations without halving it are no evidence of a stall (measured on
 #: ``sqpkit.testing.cutest``: with 3 / 10 / 30, 0 / 0 / 3 of FLETCHCR, TRIDIA and BDQRTIC,

@@ -184,7 +184,7 @@ def test_sqp_solves_bounded_rosenbrock_on_the_limited_memory_path():
     n = 120
     x0 = np.full(n, -0.5)
     box = Bounds(np.full(n, -2.0), np.full(n, 0.8))
-    r = sqpkit.minimize(rosen, x0, jac=rosen_der, bounds=box)  # the path's budget (3000)
+    r = sqpkit.minimize(rosen, x0, jac=rosen_der, bounds=box)  # the path's budget (10000)
     assert r.status is sqpkit.Status.SUCCESS and r.nit > 200
     assert set(r.qp_solvers) == {"lbfgs-box"}
     assert r.kkt.scaled_stationarity <= 1e-6
@@ -201,8 +201,8 @@ def test_iteration_budget_follows_the_path():
     x0 = np.full(n, -0.5)
     box = Bounds(np.full(n, -2.0), np.full(n, 0.8))
     assert sqpkit.SQPOptions().max_iter is None and DEFAULT_MAX_ITER == 200
-    assert LBFGS_MAX_ITER == 3000
-    assert sqpkit.lbfgs.budgets(sqpkit.SQPOptions(), True) == (3000, 30)
+    assert LBFGS_MAX_ITER == 10000
+    assert sqpkit.lbfgs.budgets(sqpkit.SQPOptions(), True) == (10000, 30)
     assert sqpkit.lbfgs.budgets(sqpkit.SQPOptions(), False) == (200, 3)
     assert sqpkit.lbfgs.budgets(sqpkit.SQPOptions(max_iter=7, stall_iter=2), True) == (7, 2)
     # an explicit budget holds on the limited-memory path ...
