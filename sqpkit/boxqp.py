@@ -146,6 +146,9 @@ class BoxQPSolver:
         only when its projected gradient exceeds it relative to ``max(1, ||g||_inf)``.
     """
 
+    #: the line search takes its approximate Wolfe fallback on this path (merit = objective)
+    limited_memory = True
+
     def __init__(self, check_tol: float = 1e-6):
         self.primary = _Name()
         self.check_tol = check_tol
