@@ -8,7 +8,7 @@ Peers, each as an expert would run it (tolerances stated in the result file):
   ``hess`` and the constraints' ``hess(x, v)``); ``sqpkit-bfgs``: the same call without them
   (sqpkit's quasi-Newton default: dense BFGS, L-BFGS for bound/unconstrained problems with
   n >= 100, the partitioned BFGS on the sparse path). Both with sqpkit's *default* options
-  (``max_iter`` 200, 3000 on the limited-memory path, ``tol`` 1e-6, ``constraint_tol`` 1e-8,
+  (``max_iter`` 200, 10000 on the limited-memory path, ``tol`` 1e-6, ``constraint_tol`` 1e-8,
   ``sparse='auto'``); only
   ``max_time`` is set (the run's time-out less 5 s) so that a run that would be killed
   returns its iterate and status instead; ``sqpkit-exact-tol1e-8``: ``sqpkit-exact`` with
@@ -366,7 +366,7 @@ def notes(args: argparse.Namespace, done: int) -> list[str]:
         "(wall time of the solve only; IPOPT's `nlpsol` construction excluded); each run a "
         f"fresh process{' (in-process: --quick)' if args.inprocess else ''}, time-out "
         f"{args.timeout:.0f} s; a failed run is not repeated.",
-        f"**Settings:** sqpkit default options (max_iter: 200, 3000 on the limited-memory path; "
+        f"**Settings:** sqpkit default options (max_iter: 200, 10000 on the limited-memory path; "
         f"tol 1e-6, constraint_tol 1e-8, "
         f"sparse 'auto'; max_time {args.timeout - 5:.0f} s; `sqpkit-exact-tol1e-8`: tol 1e-8, "
         f"IPOPT's); IPOPT tol 1e-8, max_iter "

@@ -543,16 +543,22 @@ class BlockBFGS(_Restarts, HessianStrategy):
         s = new.x - old.x
         first = self._first
         self._first = False
+        # a block whose step is at rounding level against the whole step (a variable held at
+        # a bound by an interior-point QP moves by ~1e-14) carries no curvature: its y is the
+        # other blocks' coupling, and y/s would reach 1e15-1e18 (CUTEst CVXQP3)
+        still = BLOCK_STEP_REL * float(np.max(np.abs(s), initial=0.0))
         for idx, mats in self._groups:
             S, Y = s[idx], y[idx]  # (k, b)
             sy = np.einsum("kb,kb->k", S, Y)
+            moved = np.abs(S).max(axis=1) > still
             if first:  # N&W eq. (6.20) per block
                 yy = np.einsum("kb,kb->k", Y, Y)
-                scale = np.where((sy > 0) & (yy > 0), yy / np.where(sy > 0, sy, 1.0), 1.0)
+                scale = np.where((sy > 0) & (yy > 0) & moved,
+                                 yy / np.where(sy > 0, sy, 1.0), 1.0)
                 mats *= scale[:, None, None]
             BS = np.einsum("kij,kj->ki", mats, S)
             sBs = np.einsum("kb,kb->k", S, BS)
-            ok = np.isfinite(sBs) & np.isfinite(sy) & (sBs > TINY)
+            ok = np.isfinite(sBs) & np.isfinite(sy) & (sBs > TINY) & moved
             damp = ok & (sy < self.damping * sBs)
             theta = np.where(damp, (1.0 - self.damping) * sBs / np.where(damp, sBs - sy, 1.0), 1.0)
             R = theta[:, None] * Y + (1.0 - theta)[:, None] * BS
@@ -580,6 +586,10 @@ class BlockBFGS(_Restarts, HessianStrategy):
     def warm_matrix(self) -> Any:
         return None if not self._groups else self._assemble()
 
+
+#: A block of :class:`BlockBFGS` is updated only when its step exceeds this fraction of the
+#: whole step's max-norm (sqrt of the machine epsilon: below it the block's s is rounding).
+BLOCK_STEP_REL = 1.4901161193847656e-08
 
 #: Largest block :func:`structure_blocks` makes (ours: keeps a block's dense BFGS matrix small).
 BLOCK_MAX = 64

@@ -51,7 +51,7 @@ class SQPOptions:
         Feasibility tolerance, on the violation relative to ``max(1, |bound|)``.
     max_iter : int or None
         Iteration budget per solve. None (the default): :data:`DEFAULT_MAX_ITER` (200), or
-        :data:`sqpkit.lbfgs.LBFGS_MAX_ITER` (3000, IPOPT's default budget) on the
+        :data:`sqpkit.lbfgs.LBFGS_MAX_ITER` (10000) on the
         limited-memory path, whose iterations are cheap and many (L-BFGS needs several hundred
         on the middle-size CUTEst problems of ``sqpkit.testing.cutest``).
     max_time : float or None

@@ -72,7 +72,7 @@ class OptionMap:
 #: SLSQP's options (scipy.optimize.minimize(method='SLSQP')) and what each does here.
 SLSQP_OPTIONS: dict[str, OptionMap] = {
     "maxiter": OptionMap("max_iter", True, "iteration limit (SLSQP's default 100, sqpkit's "
-                                           "200; 3000 on its limited-memory path)."),
+                                           "200; 10000 on its limited-memory path)."),
     "ftol": OptionMap(
         "tol", False,
         "SLSQP's accuracy goal: sqpkit's KKT tolerance `tol` (and `constraint_tol` when tighter "

@@ -183,6 +183,30 @@ def test_block_bfgs_is_dense_bfgs_on_each_block():
     assert np.count_nonzero(B) == sum(b.size ** 2 for b in blocks)
 
 
+def test_block_bfgs_keeps_a_block_whose_step_is_rounding():
+    """A block held at a bound moves by ~1e-14 while its gradient changes by O(1) (the other
+    blocks' coupling): its y/s is no curvature, and its matrix stays as it was (CUTEst CVXQP3,
+    where such blocks reached 1e15-1e18)."""
+    n, blocks = 4, [np.array([0, 1]), np.array([2]), np.array([3])]
+    bb = BlockBFGS(blocks=blocks)
+    bb.initialize(n)
+
+    class It:
+        def __init__(self, x, g):
+            self.x, self.g, self.J = x, g, sp.csr_matrix((0, n))
+
+    x, g = np.zeros(n), np.zeros(n)
+    for k in range(3):
+        x2 = x + np.array([1.0, 0.5, 1e-14, 0.3])
+        g2 = g + np.array([2.0, 1.0, 80.0, 0.9])
+        bb.update_from(It(x, g), It(x2, g2), np.zeros(0))
+        x, g = x2, g2
+    B = bb.warm_matrix().toarray()
+    assert B[2, 2] == 1.0  # untouched (not scaled, not updated)
+    assert B[3, 3] == pytest.approx(3.0)  # a moving block learns its curvature 0.9 / 0.3
+    assert np.all(np.isfinite(B)) and np.abs(B).max() < 1e3
+
+
 def test_structure_blocks_follow_the_jacobian_rows():
     J = sp.csr_matrix(np.array([[1, 1, 0, 0, 0], [0, 0, 0, 1, 1]]))
     blocks = structure_blocks(J, 5)
