@@ -193,9 +193,11 @@ class BlockQuasiNewton(sqpkit.HessianStrategy):
 
     def __deepcopy__(self, memo: dict) -> "BlockQuasiNewton":
         # sqpkit copies the strategy for every solve (sqpkit.hessian.make_hessian); the blocks
-        # of the last solve are rebuilt by initialize(), so they are not copied
-        new = type(self)(self.sizes, self.kind)
-        new.handoff = self.handoff
+        # of the last solve are rebuilt by initialize(), so they are not copied, and the rest
+        # (sizes, kind, slices, n: never modified; the handoff: shared) is taken as it is
+        new = object.__new__(type(self))
+        new.__dict__.update(self.__dict__)
+        new.blocks = []
         return new
 
     @property

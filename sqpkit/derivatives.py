@@ -144,6 +144,10 @@ def _real_array(v: Any, which: str, expected: str) -> np.ndarray:
     return a.astype(float, copy=False)
 
 
+#: the evaluation timer (looked up once)
+_clock = time.perf_counter
+
+
 def _key(x: np.ndarray) -> bytes:
     """Cache key of a point: its bytes. Every point the solver passes is a float64 array of
     shape (n,), so equal bytes mean an equal point (-0.0 and 0.0 differ: a re-evaluation, never
@@ -256,7 +260,7 @@ class Evaluator:
         return self._user(which, fn, x, *args)
 
     def _user(self, which: str, fn: Callable[..., Any], x: np.ndarray, *args: Any) -> Any:
-        t0 = time.perf_counter()
+        t0 = _clock()
         try:
             return fn(x.copy(), *args)
         except (KeyboardInterrupt, SystemExit, StopIteration):
@@ -264,7 +268,7 @@ class Evaluator:
         except Exception as err:  # noqa: BLE001 - re-raised with context
             raise UserFunctionError(which, x, err) from err
         finally:
-            self.time += time.perf_counter() - t0
+            self.time += _clock() - t0
 
     def _call_block(self, b: Any, x: np.ndarray) -> np.ndarray:
         out = self._user(f"{b.name}.fun", b.fun, x, *b.args)
@@ -337,6 +341,18 @@ class Evaluator:
                                   self.rel_step)[0]
         self._gx = key
         return self._g  # type: ignore[return-value]
+
+    def values(self, x: np.ndarray) -> tuple[float, np.ndarray, np.ndarray, Any]:
+        """``(f(x), grad(x), cons(x), cjac(x))``, evaluated in that order, the cache key of
+        ``x`` made once (each value is the one of its own method)."""
+        key = _key(x)
+        if key != self._fx:
+            self._eval_fun(x, key)
+        f = self._f
+        g = self._g if key == self._gx else self.grad(x)
+        c = self._c if key == self._cx else self.cons(x)
+        J = self._J if key == self._Jx else self.cjac(x)
+        return f, g, c, J  # type: ignore[return-value]  # (g: set by grad)
 
     # -- constraints -------------------------------------------------------------------------
     def cons(self, x: np.ndarray) -> np.ndarray:

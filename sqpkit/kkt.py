@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -14,13 +15,25 @@ __all__ = ["KKT", "KKTMeasure", "kkt_residuals", "scaled_violation", "complement
 # direct ufunc reductions stay.
 _amax = np.maximum.reduce
 _amin = np.minimum.reduce
+_all, _isfinite = np.logical_and.reduce, np.isfinite
 
 
-def complementarity(mult: np.ndarray, s_lo: np.ndarray, s_up: np.ndarray) -> float:
+def complementarity(mult: np.ndarray, s_lo: np.ndarray, s_up: np.ndarray,
+                    finite: bool = False) -> float:
     """``max_i |mult_i * slack_i|``, the slack taken on the side the multiplier acts on:
     ``s_lo`` where ``mult_i > 0``, ``s_up`` otherwise (either sign convention of the slacks);
-    a multiplier acting on an infinite side (a sign error) counts whole (slack 1)."""
+    a multiplier acting on an infinite side (a sign error) counts whole (slack 1).
+
+    ``finite``: the caller expects every slack finite (its bounds are): the products are then
+    taken without looking for infinite slacks first, and looked for only when the largest is
+    not finite (an infinite slack makes its product inf or NaN); the same value either way."""
     slack = np.where(mult > 0.0, s_lo, s_up)
+    if finite:
+        slack *= mult
+        worst = float(_amax(np.abs(slack, out=slack)))
+        if worst < math.inf:
+            return worst
+        slack = np.where(mult > 0.0, s_lo, s_up)
     slack[np.isinf(slack)] = 1.0
     slack *= mult
     return float(_amax(np.abs(slack, out=slack)))
@@ -114,6 +127,8 @@ class KKT:
         self.lo = np.concatenate((lb, cl))
         self.up = np.concatenate((ub, cu))
         self._scales: tuple[np.ndarray, np.ndarray] | None = None  # (made when first needed)
+        #: every bound finite (then so are the slacks of a finite point: see complementarity)
+        self.finite = bool(_all(_isfinite(self.lo))) and bool(_all(_isfinite(self.up)))
 
     @property
     def scales(self) -> tuple[np.ndarray, np.ndarray]:
@@ -145,13 +160,13 @@ class KKT:
         when the caller has it stacked."""
         r = g - z
         if self.m:
-            r -= J.T @ lam
+            r -= J.T.dot(lam)  # (as ``@``, without the matmul ufunc's dispatch)
             if mult is None:
                 mult = np.concatenate((z, lam))
         else:
             mult = z
-        comp = complementarity(mult, dlo, dup)
-        stat = float(_amax(np.abs(r)))
+        comp = complementarity(mult, dlo, dup, self.finite)
+        stat = float(_amax(np.abs(r, out=r)))
         feas, feas_rel = self.violation(dlo, dup)
         scale = max(1.0, float(_amax(np.abs(g))))
         return KKTMeasure(stat, feas, feas_rel, comp, scale, stat / scale, comp / scale)

@@ -61,7 +61,7 @@ class Iterate(NamedTuple):
     @classmethod
     def at(cls, ev: Evaluator, kkt: KKT, x: np.ndarray, violation: float | None = None) -> Iterate:
         """Evaluate everything at ``x`` (``violation`` if already known for these ``c``)."""
-        f, g, c, J = ev.f(x), ev.grad(x), ev.cons(x), ev.cjac(x)
+        f, g, c, J = ev.values(x)  # (ev.f(x), ev.grad(x), ev.cons(x), ev.cjac(x))
         xc = np.concatenate((x, c)) if c.size else x
         if violation is None:
             violation = l1_violation(c, ev.cl, ev.cu)

@@ -160,13 +160,15 @@ def check_answer(qp: QPData, ans: QPAnswer) -> QPAnswer:
     lam = ans.lam if ans.lam is not None and ans.lam.shape == (m,) else np.zeros(m)
     z = ans.z if ans.z is not None and ans.z.shape == (n,) else np.zeros(n)
     ans.lam, ans.z = lam, z
-    r = qp.P @ x  # (a non-finite x makes the residuals non-finite: tested below)
+    # (ndarray.dot: the product of ``@`` without the matmul ufunc's dispatch; a non-finite x
+    # makes the residuals non-finite: tested below)
+    r = qp.P.dot(x)
     r += qp.q
     r -= z
     if m:
-        r -= qp.C.T @ lam
-    dual = float(_amax(np.abs(r)))
-    vals = np.concatenate((x, qp.C @ x)) if m else x
+        r -= qp.C.T.dot(lam)
+    dual = float(_amax(np.abs(r, out=r)))
+    vals = np.concatenate((x, qp.C.dot(x))) if m else x
     st = ans.stacked
     mult = st if st is not None and st.size == n + m and z.base is st and lam.base is st \
         else (np.concatenate((z, lam)) if m else z)
