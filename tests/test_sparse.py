@@ -196,7 +196,7 @@ def test_block_bfgs_keeps_a_block_whose_step_is_rounding():
             self.x, self.g, self.J = x, g, sp.csr_matrix((0, n))
 
     x, g = np.zeros(n), np.zeros(n)
-    for k in range(3):
+    for _ in range(3):
         x2 = x + np.array([1.0, 0.5, 1e-14, 0.3])
         g2 = g + np.array([2.0, 1.0, 80.0, 0.9])
         bb.update_from(It(x, g), It(x2, g2), np.zeros(0))
