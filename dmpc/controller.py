@@ -86,6 +86,15 @@ class SqpkitLocalSolver:
             hessian="exact" if hessian in EXACT_HESSIANS else hessian,
             **opts,
         )
+        # a time budget shorter than the set-up of a solve (the evaluations at x0, the first
+        # QP's data) would end it before any SQP iteration, and the robot would apply its
+        # shifted plan unoptimised step after step: then one iteration is taken, the
+        # real-time iteration's minimum (the step overruns the budget, and says so in its time)
+        self._one_step = None if max_time is None else sqpkit.SQP(
+            qp_solver=qp_solver,
+            hessian="exact" if hessian in EXACT_HESSIANS else hessian,
+            **{**opts, "max_iter": 1, "max_time": None},
+        )
 
     def solve(self, lp: LocalProblem, warm_start: Any = None) -> Any:
         """Solve ``lp`` from ``lp.x0``, warm-started from a previous ``SQPResult`` (or, without
@@ -93,7 +102,11 @@ class SqpkitLocalSolver:
         if warm_start is None and self.hessian not in EXACT_HESSIANS and \
                 self.quasi_newton_init == "gauss-newton":
             warm_start = self.seed(lp)
-        return self.sqp.solve(lp.problem, lp.x0, warm_start=warm_start)
+        res = self.sqp.solve(lp.problem, lp.x0, warm_start=warm_start)
+        if self._one_step is not None and res.nit == 0 and \
+                res.status is self._sqpkit.Status.MAX_TIME:
+            res = self._one_step.solve(lp.problem, lp.x0, warm_start=warm_start)
+        return res
 
     def seed(self, lp: LocalProblem) -> Any:
         """A ``sqpkit.WarmStart`` carrying only an initial Hessian approximation: the
