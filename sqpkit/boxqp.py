@@ -157,8 +157,11 @@ class BoxQPSolver:
 
     def solve(self, B: Any, g: np.ndarray, J: Any, lo: np.ndarray, up: np.ndarray, *,
               rho: float = 0.0, warm: Any = None, elastic: bool = False,
-              fallback_plain: bool = True, time_left: float = np.inf) -> SubproblemResult:
-        """The step at an iterate (``J`` has no rows; ``lo, up`` are the step's bounds)."""
+              fallback_plain: bool = True, time_left: float = np.inf,
+              correction: bool = False) -> SubproblemResult:
+        """The step at an iterate (``J`` has no rows, so there is no second-order correction:
+        ``correction`` is accepted for the stepper's uniform call; ``lo, up`` are the step's
+        bounds)."""
         t0 = time.perf_counter()
         n = g.size
         ans = solve_box_qp(B, g, lo[:n], up[:n])

@@ -118,10 +118,14 @@ def test_an_infeasibility_certificate_goes_straight_to_the_elastic_qp():
 
 
 @pytest.mark.skipif("clarabel" not in available_backends(), reason="clarabel not installed")
-def test_plain_only_asks_the_primary_backend_alone():
+def test_the_correction_qp_asks_the_primary_backend_alone_on_the_sparse_path():
     sub = QPSubproblemSolver("clarabel", fallback=["piqp", "osqp"], sparse=True)
-    res = sub.solve(*_infeasible_qp(), rho=10.0, plain_only=True)
+    res = sub.solve(*_infeasible_qp(), rho=10.0, correction=True)
     assert not res.ok and len(res.attempts) == 1 and res.attempts[0].startswith("clarabel")
+    P, q, C, lo, up = _infeasible_qp()
+    dense = QPSubproblemSolver("clarabel", fallback=["piqp", "osqp"], sparse=False)
+    res = dense.solve(P.toarray(), q, C.toarray(), lo, up, rho=10.0, correction=True)
+    assert len(res.attempts) > 1  # the dense path's usual chain (unchanged)
 
 
 def test_chain_problem_through_the_kkt_solve_reaches_ipopts_value():

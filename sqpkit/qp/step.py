@@ -100,13 +100,12 @@ class QPStepper:
 
     def solve(self, B: np.ndarray, g: np.ndarray, J: np.ndarray, lo: np.ndarray,
               up: np.ndarray, rho: float, warm: tuple | None, elastic: bool = False,
-              fallback_plain: bool = True, plain_only: bool = False) -> SubproblemResult:
+              fallback_plain: bool = True, correction: bool = False) -> SubproblemResult:
         """One QP subproblem (see :meth:`QPSubproblemSolver.solve`), counted."""
-        only = {"plain_only": True} if plain_only else {}
         sub = self.qp.solve(B, g, J, lo, up, rho=rho, warm=warm, elastic=elastic,
                             fallback_plain=fallback_plain,
                             time_left=np.inf if self.time_left is None else self.time_left(),
-                            **only)
+                            correction=correction)
         self.counters.nqp += 1
         self.counters.qp_time += sub.time
         return sub
@@ -178,8 +177,7 @@ class QPStepper:
         dl, du = it.dlo[:n], it.dup[:n]
         sub = self.solve(step.B, it.g, it.J, np.concatenate((dl, cl - shifted)),
                          np.concatenate((du, cu - shifted)), step.rho,
-                         warm=(step.d, step.lam, step.z),
-                         plain_only=getattr(self.qp, "sparse", False))
+                         warm=(step.d, step.lam, step.z), correction=True)
         if not sub.ok or sub.elastic or sub.d is None:
             return None
         return np.minimum(np.maximum(sub.d, dl), du)

@@ -166,16 +166,16 @@ class QPSubproblemSolver:
         elastic: bool = False,
         fallback_plain: bool = True,
         time_left: float = np.inf,
-        plain_only: bool = False,
+        correction: bool = False,
     ) -> SubproblemResult:
         """Solve the SQP subproblem; returns the first answer that passes the check.
 
         ``lo, up`` are the stacked bounds of the step ``[d; J d]``: ``[lb - x; cl - c]`` and
         ``[ub - x; cu - c]``. With ``elastic=True`` only the elastic QP is solved; with
         ``fallback_plain=False`` only the primary backend tries the plain QP before the elastic
-        one; with ``plain_only=True`` only the primary backend tries the plain QP (on the
-        sparse path, the second-order correction's QP: an optional improvement of a step, not
-        worth a fallback that may take seconds).
+        one. ``correction=True`` marks the second-order correction's QP, an optional improvement
+        of a step: on the sparse path only the primary backend tries it (a fallback there may
+        take seconds); the dense path runs its usual chain.
         ``time_left`` [s] bounds the whole chain: each attempt gets at most what is left
         (backends with a time limit), and no attempt starts once it is spent.
         """
@@ -185,7 +185,8 @@ class QPSubproblemSolver:
         qp = QPData.stacked(B, g, J, lo, up)
         res = _Attempts()
         timed = self.time_limit is not None or time_left < np.inf
-        plan = [(self.primary, False)] if plain_only else self._plans[(elastic, fallback_plain)]
+        plan = [(self.primary, False)] if correction and self.sparse \
+            else self._plans[(elastic, fallback_plain)]
         if self._kkt is not None and not elastic and equality_only(qp):
             plan = [(self._kkt, False), *plan]
         for backend, relaxed in plan:
