@@ -80,21 +80,15 @@ class SqpkitLocalSolver:
         self.hessian = hessian
         self.quasi_newton_init = quasi_newton_init
         opts = dict(options or {})
-        opts.update(tol=tol, max_iter=max_iter, max_time=max_time)
-        self.sqp = sqpkit.SQP(
-            qp_solver=qp_solver,
-            hessian="exact" if hessian in EXACT_HESSIANS else hessian,
-            **opts,
-        )
+        opts.update(qp_solver=qp_solver, hessian="exact" if hessian in EXACT_HESSIANS else hessian,
+                    tol=tol, max_iter=max_iter, max_time=max_time)
+        self.sqp = sqpkit.SQP(**opts)
         # a time budget shorter than the set-up of a solve (the evaluations at x0, the first
         # QP's data) would end it before any SQP iteration, and the robot would apply its
         # shifted plan unoptimised step after step: then one iteration is taken, the
         # real-time iteration's minimum (the step overruns the budget, and says so in its time)
-        self._one_step = None if max_time is None else sqpkit.SQP(
-            qp_solver=qp_solver,
-            hessian="exact" if hessian in EXACT_HESSIANS else hessian,
-            **{**opts, "max_iter": 1, "max_time": None},
-        )
+        self._one_step = None if max_time is None else \
+            sqpkit.SQP(**{**opts, "max_iter": 1, "max_time": None})
 
     def solve(self, lp: LocalProblem, warm_start: Any = None) -> Any:
         """Solve ``lp`` from ``lp.x0``, warm-started from a previous ``SQPResult`` (or, without
