@@ -98,14 +98,19 @@ def test_bad_arguments_name_the_fix():
         cops.build("chain", 10).matches_reference(5.0)
 
 
+def _known_failures(table: dict[str, str]) -> list:
+    """Every COPS problem, those of ``table`` as strict xfails with its reason (each still
+    runs: a fix shows as an XPASS failure)."""
+    return [pytest.param(n, marks=pytest.mark.xfail(strict=True, reason=table[n]))
+            if n in table else n for n in cops.names()]
+
+
 REF_XFAIL = {
     "robot": "IPOPT at tol 1e-10 gives 9.1413955 at nh = 200, the report 9.14138 (1.7e-6 rel)",
 }
 
 
-@pytest.mark.parametrize("name", [
-    pytest.param(n, marks=pytest.mark.xfail(strict=True, reason=REF_XFAIL[n]))
-    if n in REF_XFAIL else n for n in cops.names()])
+@pytest.mark.parametrize("name", _known_failures(REF_XFAIL))
 def test_ipopt_reaches_the_report_value(name):
     (size, _), = cops.REFERENCE[name].items()
     p = cops.build(name, size)
@@ -128,9 +133,7 @@ SQPKIT_XFAIL = {
 }
 
 
-@pytest.mark.parametrize("name", [
-    pytest.param(n, marks=pytest.mark.xfail(strict=True, reason=SQPKIT_XFAIL[n]))
-    if n in SQPKIT_XFAIL else n for n in cops.names()])
+@pytest.mark.parametrize("name", _known_failures(SQPKIT_XFAIL))
 def test_sqpkit_matches_ipopt_at_tiny_sizes(name):
     p = cops.build(name, SMALL[name])
     f_ip, _, status = _ipopt(p)
@@ -216,9 +219,7 @@ SPARSE_XFAIL = {
 }
 
 
-@pytest.mark.parametrize("name", [
-    pytest.param(n, marks=pytest.mark.xfail(strict=True, reason=SPARSE_XFAIL[n]))
-    if n in SPARSE_XFAIL else n for n in cops.names()])
+@pytest.mark.parametrize("name", _known_failures(SPARSE_XFAIL))
 def test_sparse_path_solves_to_ipopts_value_with_kkt_residuals(name):
     p = cops.build(name, SPARSE_SIZES[name])
     f_ip, _, status = _ipopt(p)
