@@ -43,6 +43,7 @@ Honesty rules:
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 from typing import Any, Optional, Sequence
@@ -187,6 +188,7 @@ class BlockQuasiNewton(sqpkit.HessianStrategy):
         self.blocks: list[Any] = []
         #: where the QP (BlockQP) finds the blocks of the matrix it is given
         self.handoff = Handoff()
+        self._stacked = self.kind == "bfgs" and len(set(self.sizes)) == 1
 
     def _new_block(self) -> Any:
         return sqpkit.BFGS() if self.kind == "bfgs" else sqpkit.SR1()
@@ -204,7 +206,7 @@ class BlockQuasiNewton(sqpkit.HessianStrategy):
     def stacked(self) -> bool:
         """Whether the blocks are kept as one (R, b, b) array and updated together
         (:class:`_StackedBFGS`: BFGS with blocks of one size), else one sqpkit matrix each."""
-        return self.kind == "bfgs" and len(set(self.sizes)) == 1
+        return self._stacked
 
     def initialize(self, n: int, B0: Optional[np.ndarray] = None) -> None:
         if n != self.n:
@@ -344,7 +346,7 @@ class _StackedBFGS(_Restarts):
 
     def _restart_diverged(self) -> None:
         """A diverged block starts again from the identity."""
-        bad = ~(self.diagonal().max(axis=1) <= QN_DIVERGED)  # (NaN too)
+        bad = ~(np.maximum.reduce(self.diagonal(), axis=1) <= QN_DIVERGED)  # (NaN too)
         if _any(bad):
             self.B[bad] = self._eye
             self.first[bad] = True
@@ -456,17 +458,18 @@ class BlockHessian(sqpkit.HessianStrategy):
 
     def matrix(self, ev: Any, it: Any, lam: np.ndarray) -> Optional[np.ndarray]:
         Hs = self.blocks(it.x, lam)
-        if not np.isfinite(Hs).all():
+        # (a finite sum: every entry finite; else the entry-wise test decides)
+        if not math.isfinite(float(Hs.sum())) and not np.isfinite(Hs).all():
             return None
         R, b = Hs.shape[0], Hs.shape[1]
         Hs = Hs + Hs.transpose(0, 2, 1)
         Hs *= 0.5
-        di = np.arange(b)
-        # convexify's test of every block at once (its Cholesky test with its shift delta);
-        # a block that fails it is modified by convexify itself
-        delta = np.maximum(CONVEXIFY_ABS, CONVEXIFY_REL * np.abs(Hs[:, di, di]).max(axis=1))
+        # convexify's test of every block at once (its Cholesky test with its shift delta; the
+        # diagonals as strided views); a block that fails it is modified by convexify itself
+        delta = np.maximum(CONVEXIFY_ABS,
+                           CONVEXIFY_REL * np.abs(Hs.reshape(R, -1)[:, ::b + 1]).max(axis=1))
         shifted = Hs.copy()
-        shifted[:, di, di] -= delta[:, None]
+        shifted.reshape(R, -1)[:, ::b + 1] -= delta[:, None]
         try:
             np.linalg.cholesky(shifted)
         except np.linalg.LinAlgError:
@@ -659,7 +662,6 @@ class _Stacked:
         self.M = _mask(self.Np)
         self.cM = self.M[self.ck]
         self.m = self.cr.size
-        self._di = np.arange(self.n)
         self.L = _lower(self.Np)
         self.Q = _qmax(self.Np)
         self._pen: Any = None
@@ -818,7 +820,7 @@ class _Stacked:
         S = self._sensitivity()
         S2 = S.reshape(R, -1, n)
         H = np.matmul(S2.transpose(0, 2, 1), self.wflat[:, :, None] * S2)  # Gauss-Newton
-        H[:, self._di, self._di] += self.hu
+        H.reshape(R, -1)[:, ::n + 1] += self.hu  # (the diagonals, as a strided view)
         pen = self._pen
         if pen is not None:
             r, k, nrm, sv, w = pen
