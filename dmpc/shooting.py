@@ -658,7 +658,12 @@ class ShootingLocalSolver:
         if "qp_options" not in opts and qp_solver in SHOOTING_QP_OPTIONS:
             opts["qp_options"] = dict(SHOOTING_QP_OPTIONS[qp_solver])
         opts.update(tol=tol, max_iter=max_iter, max_time=max_time)
+        self._sqpkit = sqpkit
         self.sqp = sqpkit.SQP(qp_solver=qp_solver, **opts)
+        # a budget spent before the first iteration takes one iteration, the rule of
+        # dmpc.controller.SqpkitLocalSolver (the real-time iteration's minimum)
+        self._one_step = None if max_time is None else \
+            sqpkit.SQP(qp_solver=qp_solver, **{**opts, "max_iter": 1, "max_time": None})
         self._patterns: dict[int, ShootingPatterns] = {}
 
     def patterns(self, Np: int) -> ShootingPatterns:
@@ -673,5 +678,9 @@ class ShootingLocalSolver:
         sh = shooting_problem(lp, self.patterns(lp.horizon))
         problem = sh.sqpkit_problem()
         self.hessian.problem, self.hessian.sqpkit_problem = sh, problem
-        raw = self.sqp.solve(problem, sh.x0, warm_start=shifted_warm_start(sh, warm_start))
+        warm = shifted_warm_start(sh, warm_start)
+        raw = self.sqp.solve(problem, sh.x0, warm_start=warm)
+        if self._one_step is not None and raw.nit == 0 and \
+                raw.status is self._sqpkit.Status.MAX_TIME:
+            raw = self._one_step.solve(problem, sh.x0, warm_start=warm)
         return _InputsResult(raw, sh.inputs(raw.x), sh)

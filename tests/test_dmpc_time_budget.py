@@ -8,9 +8,9 @@ import numpy as np
 import dmpc
 
 
-def _run(**over):
-    cfg = dmpc.load_scenario("circle", duration=3.0, **{"solver.batch": False,
-                                                         "solver.real_time": True, **over})
+def _run(duration=3.0, **over):
+    cfg = dmpc.load_scenario("circle", duration=duration, **{"solver.batch": False,
+                                                              "solver.real_time": True, **over})
     return dmpc.run(cfg)
 
 
@@ -22,3 +22,14 @@ def test_a_budget_below_the_set_up_takes_one_iteration_not_zero():
     np.testing.assert_array_equal(tiny.inputs, one.inputs)
     assert not tiny.fallback.any()  # every one-iteration answer is applied, none falls back
     assert set(np.unique(tiny.status)) <= {"MAX_ITER", "SUCCESS"}
+
+
+def test_the_shooting_form_keeps_the_same_rule():
+    shoot = {"solver.formulation": "shooting", "solver.hessian": "exact",
+             "solver.gradient": "analytic", "duration": 1.0}
+    tiny = _run(**shoot, **{"solver.max_time": 1e-9})
+    one = _run(**shoot, **{"solver.max_iter": 1})
+    assert np.all(tiny.sqp_iterations >= 1)
+    np.testing.assert_array_equal(tiny.states, one.states)
+    np.testing.assert_array_equal(tiny.inputs, one.inputs)
+    assert not tiny.fallback.any()
