@@ -195,10 +195,12 @@ class InertiaCorrection:
         self.n_factorisations = 0
         self.n_augmented = 0
         self.n_shifted = 0
+        # (the factorisations, their symbolic analyses kept per pattern)
+        self._chol = Cholmod() if Cholmod.available() else None
 
     def _pd(self, M: sp.csc_matrix) -> bool:
         self.n_factorisations += 1
-        return _positive_definite(M, float(np.abs(M.diagonal()).max(initial=0.0)))
+        return _positive_definite(M, float(np.abs(M.diagonal()).max(initial=0.0)), self._chol)
 
     def __call__(self, H: Any, A: Any = None, t: np.ndarray | None = None
                  ) -> sp.csc_matrix | None:
@@ -396,12 +398,126 @@ def _inf_norm(H: sp.csc_matrix) -> float:
     return float(np.max(np.asarray(abs(H).sum(axis=1)), initial=0.0))
 
 
-def _positive_definite(M: sp.csc_matrix, scale: float) -> bool:
-    """Whether the symmetric ``M`` is positive definite: an LU factorisation with diagonal
-    pivoting (SuperLU's symmetric mode) is an LDL^T one, whose pivots give the inertia."""
+try:  # CHOLMOD (SuiteSparse) through CVXOPT, when installed (sqpkit[cvxopt])
+    from cvxopt import cholmod as _cholmod
+    from cvxopt import matrix as _cvx_matrix
+    from cvxopt import spmatrix as _cvx_spmatrix
+except ImportError:  # pragma: no cover - the SuperLU test below serves
+    _cholmod = None
+
+
+#: Sparsity patterns whose symbolic factorisation a :class:`Cholmod` keeps (the inertia
+#: correction meets three per iteration: ``H``, ``H + rho A^T A``, that plus ``delta I``).
+CHOLMOD_PATTERNS = 4
+
+
+class Cholmod:
+    """Sparse symmetric factorisations by CHOLMOD (through CVXOPT's ``cholmod``), with the
+    symbolic analysis (AMD ordering, elimination tree) kept per sparsity pattern: the sparse
+    path's matrices keep their pattern from one iteration to the next, so each new one costs a
+    numeric factorisation only. ``ldl=False``: Cholesky ``P M P^T = L L^T`` (the positive
+    definiteness test); ``ldl=True``: ``L D L^T`` without pivoting, ``D`` of any sign (for
+    quasi-definite matrices, :mod:`sqpkit.qp.kkt_`). Only the lower triangle of ``M`` is read.
+    Nothing dense is formed."""
+
+    def __init__(self, ldl: bool = False) -> None:
+        self.ldl = ldl
+        self._cache: list[tuple[Any, ...]] = []
+        self.n_symbolic = 0
+        self.n_numeric = 0
+
+    @staticmethod
+    def available() -> bool:
+        return _cholmod is not None
+
+    def _entry(self, M: sp.csc_matrix) -> tuple[Any, ...]:
+        for k, e in enumerate(self._cache):
+            if e[0] == M.shape and np.array_equal(e[1], M.indptr) \
+                    and np.array_equal(e[2], M.indices):
+                if k:  # (most recent first)
+                    self._cache.insert(0, self._cache.pop(k))
+                return e
+        col = np.repeat(np.arange(M.shape[1], dtype=np.int64), np.diff(M.indptr))
+        low = M.indices >= col
+        A = _cvx_spmatrix(_cvx_matrix(M.data[low]), _cvx_matrix(M.indices[low].astype(np.int64)),
+                          _cvx_matrix(col[low]), M.shape)
+        with _cholmod_mode(self.ldl):
+            F = _cholmod.symbolic(A)
+        self.n_symbolic += 1
+        e = (M.shape, M.indptr.copy(), M.indices.copy(), low, A, F)
+        self._cache.insert(0, e)
+        del self._cache[CHOLMOD_PATTERNS:]
+        return e
+
+    def factor(self, M: sp.csc_matrix) -> Any:
+        """The numeric factor of ``M`` (CSC with sorted indices), None when CHOLMOD stops at a
+        pivot (Cholesky: ``M`` is not positive definite; LDL^T: a zero pivot)."""
+        e = self._entry(M)
+        A, F = e[4], e[5]
+        A.V = _cvx_matrix(M.data[e[3]])
+        self.n_numeric += 1
+        try:
+            with _cholmod_mode(self.ldl):
+                _cholmod.numeric(A, F)
+        except ArithmeticError:
+            return None
+        return F
+
+    def positive_definite(self, M: sp.csc_matrix, scale: float) -> bool:
+        """Whether ``M`` is positive definite with every pivot ``L_kk^2`` above
+        ``max(PIVOT_TOL * scale, PIVOT_ABS)`` (the test of :func:`_positive_definite`)."""
+        if M.shape[0] == 0:
+            return True
+        F = self.factor(M)
+        if F is None:
+            return False
+        piv = np.asarray(_cholmod.diag(F)).ravel() ** 2
+        return bool(np.all(piv > max(PIVOT_TOL * scale, PIVOT_ABS)))
+
+    @staticmethod
+    def solve(F: Any, b: np.ndarray) -> np.ndarray:
+        """``M^{-1} b`` from the factor ``F`` of :meth:`factor`."""
+        x = _cvx_matrix(b)
+        _cholmod.solve(F, x)
+        return np.asarray(x).ravel()
+
+
+class _cholmod_mode:
+    """CVXOPT's ``cholmod.options['supernodal']`` set for one call (2: the supernodal
+    Cholesky L L^T; 0: the simplicial L D L^T) and restored after it (the options are
+    CVXOPT's globals, which its own solvers read)."""
+
+    def __init__(self, ldl: bool) -> None:
+        self.value = 0 if ldl else 2
+
+    def __enter__(self) -> None:
+        opts = _cholmod.options
+        self.saved = opts.get("supernodal", _MISSING)
+        opts["supernodal"] = self.value
+
+    def __exit__(self, *exc: Any) -> None:
+        opts = _cholmod.options
+        if self.saved is _MISSING:
+            opts.pop("supernodal", None)
+        else:
+            opts["supernodal"] = self.saved
+
+
+_MISSING = object()
+
+
+def _positive_definite(M: sp.csc_matrix, scale: float, chol: Cholmod | None = None) -> bool:
+    """Whether the symmetric ``M`` is positive definite: CHOLMOD's sparse Cholesky when CVXOPT
+    is installed (``chol``, which keeps the symbolic analyses, or a new one), else an LU
+    factorisation with diagonal pivoting (SuperLU's symmetric mode), which is an LDL^T one
+    whose pivots give the inertia."""
     n = M.shape[0]
     if n == 0:
         return True
+    if _cholmod is not None:
+        if not M.has_sorted_indices:
+            M = M.sorted_indices()
+        return (chol or Cholmod()).positive_definite(M, scale)
     try:
         lu = spla.splu(M, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
                        options={"SymmetricMode": True})
