@@ -213,21 +213,19 @@ class InertiaCorrection:
         self.linear = None
         H = sp.csc_matrix(H, dtype=float)
         H = ((H + H.T) * 0.5).tocsc()
-        n = H.shape[0]
-        eye = sp.identity(n, format="csc")
         norm = float(np.max(np.asarray(abs(H).sum(axis=1)), initial=0.0))
         if norm == 0.0:
             self.n_shifted += 1
-            return (H + ZERO_SHIFT * eye).tocsc()
+            return (H + ZERO_SHIFT * sp.identity(H.shape[0], format="csc")).tocsc()
         scale = self.scale = max(SCALE_MIN, norm)
         floor = self.floor * scale
         if not floor and self._pd(H):
             self.last_shift = 0.0
             return H
-        base, ok = self._augment(H, A, t, norm)
+        base, ok, common = self._augment(H, A, t, norm)
         if ok and not floor:
             return base
-        return self._shift(base, eye, scale, floor, ok)
+        return self._shift(base, common, scale, floor, ok)
 
     def note_step(self, alpha: float) -> None:
         """The line search took ``alpha`` along the step of the last matrix: a short step
@@ -241,46 +239,51 @@ class InertiaCorrection:
             self.floor = self.floor / FLOOR_GROWTH if self.floor > FLOOR_FIRST else 0.0
 
     def _augment(self, H: sp.csc_matrix, A: Any, t: np.ndarray | None, norm: float
-                 ) -> tuple[sp.csc_matrix, bool]:
-        """``(H + rho A^T A, True)`` when positive definite for a ``rho`` of the schedule, else
-        the last one tried (``H`` without rows) and False; ``self.linear`` is set to the
-        matching ``-rho A^T t``."""
+                 ) -> tuple[sp.csc_matrix, bool, _CommonPattern]:
+        """``(H + rho A^T A, True, common)`` when positive definite for a ``rho`` of the
+        schedule, else the last one tried (``H`` without rows) and False; ``common``: the
+        pattern of ``H``, ``A^T A`` and the diagonal the matrix is on; ``self.linear`` is
+        set to the matching ``-rho A^T t``."""
         if A is None or not A.shape[0]:
-            return H, False
+            common = _CommonPattern(H)
+            return common.matrix(common.data[0]), False, common
         A = sp.csr_matrix(A, dtype=float)
         norms = np.sqrt(np.asarray(A.multiply(A).sum(axis=1)).ravel())
         inv = 1.0 / np.where(norms > 0.0, norms, 1.0)
         A = sp.diags(inv) @ A
         At_t = None if t is None else A.T @ (inv * t)
-        AtA = (A.T @ A).tocsc()
+        common = _CommonPattern(H, (A.T @ A).tocsc())
+        Hd, AtAd = common.data
         ratio = AUGMENT_FIRST
         while True:
             rho = min(ratio * norm, AUGMENT_RHO_MAX)
-            M = (H + rho * AtA).tocsc()
+            M = common.matrix(Hd + rho * AtAd)
             if self._pd(M):
                 self.last_shift, self.last_ratio = 0.0, ratio
                 self.n_augmented += 1
                 self.linear = None if At_t is None else -rho * At_t
-                return M, True
+                return M, True, common
             if ratio >= AUGMENT_MAX or rho >= AUGMENT_RHO_MAX:
                 self.last_ratio = ratio
                 self.linear = None if At_t is None else -rho * At_t
-                return M, False
+                return M, False, common
             ratio = min(ratio * AUGMENT_GROWTH, AUGMENT_MAX)
 
-    def _shift(self, base: sp.csc_matrix, eye: sp.csc_matrix, scale: float, floor: float,
+    def _shift(self, base: sp.csc_matrix, common: _CommonPattern, scale: float, floor: float,
                ok: bool) -> sp.csc_matrix | None:
+        """``base + delta I`` (``base`` on the pattern ``common``, which has the diagonal),
+        the smallest ``delta`` of the schedule that passes the test."""
         if ok:  # (positive definite already: the floor only)
             self.last_shift = floor
             self.n_shifted += 1
-            return (base + floor * eye).tocsc()
+            return common.shifted(base.data, floor)
         if self.last_shift > 0.0:
             delta, growth = max(SHIFT_MIN * scale, SHIFT_DECREASE * self.last_shift), SHIFT_GROWTH
         else:
             delta, growth = SHIFT_FIRST * scale, SHIFT_GROWTH_FIRST
         delta = max(delta, floor)
         for _ in range(SHIFT_TRIES):
-            M = (base + delta * eye).tocsc()
+            M = common.shifted(base.data, delta)
             if self._pd(M):
                 self.last_shift = delta
                 self.n_shifted += 1
@@ -288,6 +291,48 @@ class InertiaCorrection:
             delta *= growth
             growth = SHIFT_GROWTH
         return None
+
+
+class _CommonPattern:
+    """Symmetric sparse matrices (CSC, canonical) put on one pattern, the union of theirs and
+    the diagonal, so that the inertia correction's ``H + rho A^T A + delta I`` are sums of
+    data arrays (the same sums, entry by entry, as SciPy's) with one pattern: no sparse
+    addition or conversion per try, and one symbolic factorisation for them all."""
+
+    def __init__(self, *Ms: sp.csc_matrix) -> None:
+        n = Ms[0].shape[0]
+        pat = sp.csc_matrix(sum((abs(M) for M in Ms), sp.identity(n, format="csc")))
+        pat.sort_indices()
+        self.shape, self.indptr, self.indices = pat.shape, pat.indptr, pat.indices
+        key = _keys(pat)
+        self.data = [self._scatter(M, key) for M in Ms]
+        self.diag = np.searchsorted(key, np.arange(n, dtype=np.int64) * (n + 1))
+
+    @staticmethod
+    def _scatter(M: sp.csc_matrix, key: np.ndarray) -> np.ndarray:
+        M = sp.csc_matrix(M)
+        M.sum_duplicates()
+        nz = M.data != 0.0  # (an explicit zero adds nothing, and may be off the union)
+        out = np.zeros(key.size)
+        out[np.searchsorted(key, _keys(M)[nz])] = M.data[nz]
+        return out
+
+    def matrix(self, data: np.ndarray) -> sp.csc_matrix:
+        return sp.csc_matrix((data, self.indices, self.indptr), shape=self.shape)
+
+    def shifted(self, data: np.ndarray, delta: float) -> sp.csc_matrix:
+        """The matrix of ``data`` (on this pattern) plus ``delta I``."""
+        out = data.copy()
+        out[self.diag] += delta
+        return self.matrix(out)
+
+
+def _keys(M: sp.csc_matrix) -> np.ndarray:
+    """``col * n + row`` of each stored entry of the CSC ``M`` (increasing when its indices
+    are sorted)."""
+    n = M.shape[0]
+    cols = np.repeat(np.arange(M.shape[1], dtype=np.int64), np.diff(M.indptr))
+    return cols * n + M.indices.astype(np.int64)
 
 
 def convexify_sparse(H: Any, J_eq: Any = None) -> sp.csc_matrix | None:
@@ -430,7 +475,7 @@ class Cholmod:
     def available() -> bool:
         return _cholmod is not None
 
-    def _entry(self, M: sp.csc_matrix) -> tuple[Any, ...]:
+    def _entry(self, M: sp.csc_matrix, perm: np.ndarray | None = None) -> tuple[Any, ...]:
         for k, e in enumerate(self._cache):
             if e[0] == M.shape and np.array_equal(e[1], M.indptr) \
                     and np.array_equal(e[2], M.indices):
@@ -441,18 +486,20 @@ class Cholmod:
         low = M.indices >= col
         A = _cvx_spmatrix(_cvx_matrix(M.data[low]), _cvx_matrix(M.indices[low].astype(np.int64)),
                           _cvx_matrix(col[low]), M.shape)
-        with _cholmod_mode(self.ldl):
-            F = _cholmod.symbolic(A)
+        with _cholmod_mode(self.ldl, perm is not None):
+            F = _cholmod.symbolic(A) if perm is None else \
+                _cholmod.symbolic(A, p=_cvx_matrix(perm.astype(np.int64)))
         self.n_symbolic += 1
         e = (M.shape, M.indptr.copy(), M.indices.copy(), low, A, F)
         self._cache.insert(0, e)
         del self._cache[CHOLMOD_PATTERNS:]
         return e
 
-    def factor(self, M: sp.csc_matrix) -> Any:
+    def factor(self, M: sp.csc_matrix, perm: Any = None) -> Any:
         """The numeric factor of ``M`` (CSC with sorted indices), None when CHOLMOD stops at a
-        pivot (Cholesky: ``M`` is not positive definite; LDL^T: a zero pivot)."""
-        e = self._entry(M)
+        pivot (Cholesky: ``M`` is not positive definite; LDL^T: a zero pivot). ``perm``: a
+        callable giving the elimination order for a new pattern (else AMD's)."""
+        e = self._entry(M) if perm is None else self._entry_with(M, perm)
         A, F = e[4], e[5]
         A.V = _cvx_matrix(M.data[e[3]])
         self.n_numeric += 1
@@ -462,6 +509,13 @@ class Cholmod:
         except ArithmeticError:
             return None
         return F
+
+    def _entry_with(self, M: sp.csc_matrix, perm: Any) -> tuple[Any, ...]:
+        for e in self._cache:
+            if e[0] == M.shape and np.array_equal(e[1], M.indptr) \
+                    and np.array_equal(e[2], M.indices):
+                return self._entry(M)
+        return self._entry(M, perm())
 
     def positive_definite(self, M: sp.csc_matrix, scale: float) -> bool:
         """Whether ``M`` is positive definite with every pivot ``L_kk^2`` above
@@ -475,32 +529,62 @@ class Cholmod:
         return bool(np.all(piv > max(PIVOT_TOL * scale, PIVOT_ABS)))
 
     @staticmethod
-    def solve(F: Any, b: np.ndarray) -> np.ndarray:
-        """``M^{-1} b`` from the factor ``F`` of :meth:`factor`."""
+    def solve(F: Any, b: np.ndarray, sys: int = 0) -> np.ndarray:
+        """``M^{-1} b`` from the factor ``F`` of :meth:`factor` (``sys``: CHOLMOD's system,
+        6 for ``D^{-1} b``)."""
         x = _cvx_matrix(b)
-        _cholmod.solve(F, x)
+        _cholmod.solve(F, x, sys=sys)
         return np.asarray(x).ravel()
 
 
-class _cholmod_mode:
-    """CVXOPT's ``cholmod.options['supernodal']`` set for one call (2: the supernodal
-    Cholesky L L^T; 0: the simplicial L D L^T) and restored after it (the options are
-    CVXOPT's globals, which its own solvers read)."""
+def kkt_order(P: sp.csc_matrix, C: sp.csr_matrix) -> np.ndarray:
+    """An elimination order of the KKT matrix ``[[P, C^T], [C, -eps I]]`` that eliminates
+    each row after all its variables: the variables in AMD's order of the pattern of
+    ``P + |C|^T |C|`` (CVXOPT's ``amd``), each row right after the last of its variables.
+    Its pivots are then those of ``P`` and of the rows' Schur complement, so a dependent row
+    shows as a pivot of about ``-eps`` (with AMD's order of the whole matrix a row may come
+    first, its pivot then ``-eps`` whatever the rows)."""
+    from cvxopt import amd
 
-    def __init__(self, ldl: bool) -> None:
-        self.value = 0 if ldl else 2
+    n, m = P.shape[0], C.shape[0]
+    G = sp.coo_matrix(sp.tril(abs(P) + abs(C).T @ abs(C) + sp.identity(n)))
+    pv = np.asarray(amd.order(_cvx_spmatrix(_cvx_matrix(np.ones(G.nnz)),
+                                            _cvx_matrix(G.row.astype(np.int64)),
+                                            _cvx_matrix(G.col.astype(np.int64)), G.shape)
+                              )).ravel()
+    pos = np.empty(n, dtype=np.int64)
+    pos[pv] = np.arange(n)
+    last = np.full(m, -1, dtype=np.int64)
+    full = np.diff(C.indptr) > 0
+    if full.any():
+        last[full] = np.maximum.reduceat(pos[C.indices], C.indptr[:-1][full])
+    key = np.concatenate((pos.astype(float), last + 0.5))
+    return np.argsort(key, kind="stable")
+
+
+class _cholmod_mode:
+    """CVXOPT's ``cholmod.options`` set for one call and restored after it (they are CVXOPT's
+    globals, which its own solvers read): ``supernodal`` 2 (the supernodal Cholesky L L^T) or
+    0 (the simplicial L D L^T); with a given order, ``nmethods`` 1 and no postordering
+    (CHOLMOD otherwise also tries AMD and keeps the better)."""
+
+    def __init__(self, ldl: bool, ordered: bool = False) -> None:
+        self.values: dict[str, Any] = {"supernodal": 0 if ldl else 2}
+        if ordered:
+            self.values.update(nmethods=1, postorder=False)
 
     def __enter__(self) -> None:
         opts = _cholmod.options
-        self.saved = opts.get("supernodal", _MISSING)
-        opts["supernodal"] = self.value
+        self.saved = {k: opts.get(k, _MISSING) for k in self.values}
+        opts.update(self.values)
 
     def __exit__(self, *exc: Any) -> None:
         opts = _cholmod.options
-        if self.saved is _MISSING:
-            opts.pop("supernodal", None)
-        else:
-            opts["supernodal"] = self.saved
+        for k, v in self.saved.items():
+            if v is _MISSING:
+                opts.pop(k, None)
+            else:
+                opts[k] = v
 
 
 _MISSING = object()

@@ -35,7 +35,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as sla
 
-from ..sparse import Cholmod
+from ..sparse import Cholmod, kkt_order
 from .base import QPAnswer, QPBackend, QPData, gather_map, pattern_key, same_pattern
 
 __all__ = ["EqualityKKT", "equality_only", "KKT_REG", "KKT_REFINE", "KKT_RESIDUAL"]
@@ -43,6 +43,11 @@ __all__ = ["EqualityKKT", "equality_only", "KKT_REG", "KKT_REFINE", "KKT_RESIDUA
 #: The quasi-definite regularisation ``-eps I`` of the KKT matrix's zero block (absolute: the
 #: refinement removes it) ...
 KKT_REG = 1e-10
+#: A pivot of the ``L D L^T`` factorisation within this (times ``eps``) of zero, or a number of
+#: negative pivots other than the number of rows (the inertia of a KKT matrix whose ``P`` is
+#: positive definite on the rows' null space), sends the system to SuperLU: a dependent row
+#: or a nearly singular matrix is then reported as before.
+KKT_PIVOT_MIN = 100.0
 #: ... at most this many refinement steps ...
 KKT_REFINE = 6
 #: ... to a residual ``||K z - rhs||_inf <= KKT_RESIDUAL * max(1, ||rhs||_inf)`` (SuperLU's
@@ -91,8 +96,13 @@ class EqualityKKT(QPBackend):
         """The KKT solution by the regularised ``L D L^T`` and refinement, or None."""
         assert self._chol is not None
         n = P.shape[0]
-        F = self._chol.factor(self._lower(P, C) if C.shape[0] else P)
+        m = C.shape[0]
+        F = self._chol.factor(self._lower(P, C), lambda: kkt_order(P, C)) if m \
+            else self._chol.factor(P)
         if F is None:
+            return None
+        d = 1.0 / self._chol.solve(F, np.ones(n + m), sys=6)  # (D's diagonal)
+        if np.count_nonzero(d < 0.0) != m or not np.all(np.abs(d) > KKT_PIVOT_MIN * KKT_REG):
             return None
         self.n_ldl += 1
         tol = KKT_RESIDUAL * max(1.0, float(np.abs(rhs).max(initial=0.0)))
