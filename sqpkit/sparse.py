@@ -197,6 +197,7 @@ class InertiaCorrection:
         self.n_shifted = 0
         # (the factorisations, their symbolic analyses kept per pattern)
         self._chol = Cholmod() if Cholmod.available() else None
+        self._pattern: _Pattern | None = None  # (the matrices' pattern, kept: see _Pattern)
 
     def _pd(self, M: sp.csc_matrix) -> bool:
         self.n_factorisations += 1
@@ -219,13 +220,17 @@ class InertiaCorrection:
             return (H + ZERO_SHIFT * sp.identity(H.shape[0], format="csc")).tocsc()
         scale = self.scale = max(SCALE_MIN, norm)
         floor = self.floor * scale
-        if not floor and self._pd(H):
-            self.last_shift = 0.0
-            return H
-        base, ok, common = self._augment(H, A, t, norm)
+        H.sum_duplicates()
+        self._pattern = _Pattern.covering(self._pattern, H)
+        if not floor:
+            M = self._pattern.matrix(self._pattern.scatter(H))
+            if self._pd(M):
+                self.last_shift = 0.0
+                return M
+        base, ok = self._augment(H, A, t, norm)
         if ok and not floor:
             return base
-        return self._shift(base, common, scale, floor, ok)
+        return self._shift(base, scale, floor, ok)
 
     def note_step(self, alpha: float) -> None:
         """The line search took ``alpha`` along the step of the last matrix: a short step
@@ -239,21 +244,22 @@ class InertiaCorrection:
             self.floor = self.floor / FLOOR_GROWTH if self.floor > FLOOR_FIRST else 0.0
 
     def _augment(self, H: sp.csc_matrix, A: Any, t: np.ndarray | None, norm: float
-                 ) -> tuple[sp.csc_matrix, bool, _CommonPattern]:
-        """``(H + rho A^T A, True, common)`` when positive definite for a ``rho`` of the
-        schedule, else the last one tried (``H`` without rows) and False; ``common``: the
-        pattern of ``H``, ``A^T A`` and the diagonal the matrix is on; ``self.linear`` is
-        set to the matching ``-rho A^T t``."""
+                 ) -> tuple[sp.csc_matrix, bool]:
+        """``(H + rho A^T A, True)`` when positive definite for a ``rho`` of the schedule,
+        else the last one tried (``H`` without rows) and False, on the kept pattern (grown to
+        hold ``A^T A``); ``self.linear`` is set to the matching ``-rho A^T t``."""
+        assert self._pattern is not None
         if A is None or not A.shape[0]:
-            common = _CommonPattern(H)
-            return common.matrix(common.data[0]), False, common
+            return self._pattern.matrix(self._pattern.scatter(H)), False
         A = sp.csr_matrix(A, dtype=float)
         norms = np.sqrt(np.asarray(A.multiply(A).sum(axis=1)).ravel())
         inv = 1.0 / np.where(norms > 0.0, norms, 1.0)
         A = sp.diags(inv) @ A
         At_t = None if t is None else A.T @ (inv * t)
-        common = _CommonPattern(H, (A.T @ A).tocsc())
-        Hd, AtAd = common.data
+        AtA = (A.T @ A).tocsc()
+        AtA.sum_duplicates()
+        common = self._pattern = _Pattern.covering(self._pattern, H, AtA)
+        Hd, AtAd = common.scatter(H), common.scatter(AtA)
         ratio = AUGMENT_FIRST
         while True:
             rho = min(ratio * norm, AUGMENT_RHO_MAX)
@@ -262,17 +268,19 @@ class InertiaCorrection:
                 self.last_shift, self.last_ratio = 0.0, ratio
                 self.n_augmented += 1
                 self.linear = None if At_t is None else -rho * At_t
-                return M, True, common
+                return M, True
             if ratio >= AUGMENT_MAX or rho >= AUGMENT_RHO_MAX:
                 self.last_ratio = ratio
                 self.linear = None if At_t is None else -rho * At_t
-                return M, False, common
+                return M, False
             ratio = min(ratio * AUGMENT_GROWTH, AUGMENT_MAX)
 
-    def _shift(self, base: sp.csc_matrix, common: _CommonPattern, scale: float, floor: float,
-               ok: bool) -> sp.csc_matrix | None:
-        """``base + delta I`` (``base`` on the pattern ``common``, which has the diagonal),
-        the smallest ``delta`` of the schedule that passes the test."""
+    def _shift(self, base: sp.csc_matrix, scale: float, floor: float, ok: bool
+               ) -> sp.csc_matrix | None:
+        """``base + delta I`` (``base`` on the kept pattern, which has the diagonal), the
+        smallest ``delta`` of the schedule that passes the test."""
+        common = self._pattern
+        assert common is not None
         if ok:  # (positive definite already: the floor only)
             self.last_shift = floor
             self.n_shifted += 1
@@ -293,28 +301,45 @@ class InertiaCorrection:
         return None
 
 
-class _CommonPattern:
-    """Symmetric sparse matrices (CSC, canonical) put on one pattern, the union of theirs and
-    the diagonal, so that the inertia correction's ``H + rho A^T A + delta I`` are sums of
-    data arrays (the same sums, entry by entry, as SciPy's) with one pattern: no sparse
-    addition or conversion per try, and one symbolic factorisation for them all."""
+class _Pattern:
+    """One CSC pattern (sorted, with the whole diagonal) for the inertia correction's matrices
+    ``H``, ``H + rho A^T A``, ``H + rho A^T A + delta I``: each is a data array on it (the same
+    sums, entry by entry, as SciPy's sparse additions), so a try costs no sparse addition or
+    conversion, and its factorisations share one symbolic analysis. The correction keeps it
+    from one iteration to the next and grows it (:meth:`covering`) only when a new matrix has
+    an entry outside it (a row that becomes active for the first time): the QP backends and
+    CHOLMOD then see one pattern for many iterations (PIQP's ``update``, one AMD order)."""
 
-    def __init__(self, *Ms: sp.csc_matrix) -> None:
-        n = Ms[0].shape[0]
-        pat = sp.csc_matrix(sum((abs(M) for M in Ms), sp.identity(n, format="csc")))
+    def __init__(self, pat: sp.csc_matrix) -> None:
         pat.sort_indices()
+        n = pat.shape[0]
         self.shape, self.indptr, self.indices = pat.shape, pat.indptr, pat.indices
-        key = _keys(pat)
-        self.data = [self._scatter(M, key) for M in Ms]
-        self.diag = np.searchsorted(key, np.arange(n, dtype=np.int64) * (n + 1))
+        self.key = _keys(pat)
+        self.diag = np.searchsorted(self.key, np.arange(n, dtype=np.int64) * (n + 1))
 
     @staticmethod
-    def _scatter(M: sp.csc_matrix, key: np.ndarray) -> np.ndarray:
-        M = sp.csc_matrix(M)
-        M.sum_duplicates()
-        nz = M.data != 0.0  # (an explicit zero adds nothing, and may be off the union)
-        out = np.zeros(key.size)
-        out[np.searchsorted(key, _keys(M)[nz])] = M.data[nz]
+    def covering(old: _Pattern | None, *Ms: sp.csc_matrix) -> _Pattern:
+        """``old`` when it holds every nonzero entry of ``Ms``, else the union of ``old``,
+        ``Ms`` and the diagonal."""
+        if old is not None and all(old._holds(M) for M in Ms):
+            return old
+        n = Ms[0].shape[0]
+        parts = [abs(M) for M in Ms] + [sp.identity(n, format="csc")]
+        if old is not None:
+            parts.append(old.matrix(np.ones(old.key.size)))
+        return _Pattern(sp.csc_matrix(sum(parts[1:], parts[0])))
+
+    def _holds(self, M: sp.csc_matrix) -> bool:
+        k = _keys(M)[M.data != 0.0]
+        pos = np.searchsorted(self.key, k)
+        return bool(np.all(pos < self.key.size)) and bool(
+            np.array_equal(self.key[np.minimum(pos, self.key.size - 1)], k))
+
+    def scatter(self, M: sp.csc_matrix) -> np.ndarray:
+        """The data of ``M`` (CSC, canonical, held by this pattern) on this pattern."""
+        nz = M.data != 0.0  # (an explicit zero adds nothing, and may be off the pattern)
+        out = np.zeros(self.key.size)
+        out[np.searchsorted(self.key, _keys(M)[nz])] = M.data[nz]
         return out
 
     def matrix(self, data: np.ndarray) -> sp.csc_matrix:

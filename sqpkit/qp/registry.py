@@ -7,6 +7,7 @@ add one line to :func:`_discover`.
 from __future__ import annotations
 
 import difflib
+import importlib.util
 from typing import Any, Callable
 
 import numpy as np
@@ -28,12 +29,16 @@ DEFAULT_BACKEND = "daqp"
 FALLBACK_ORDER = ("daqp", "piqp", "quadprog", "clarabel", "osqp", "proxqp")
 
 #: The sparse path's default backend and fallbacks (sparse-matrix solvers; ours, measured on
-#: the COPS set of sqpkit.testing: bench/results/large.md). ProxQP last: where Clarabel and
-#: PIQP fail, one ProxQP call took 2-15 s at n = 1 152-1 810 (COPS catmix, robot arm), OSQP
-#: (time-limited) 0.03-0.1 s. (Equality-only QPs go to one KKT factorisation first:
-#: :mod:`sqpkit.qp.kkt_`.)
-DEFAULT_SPARSE_BACKEND = "clarabel"
-SPARSE_FALLBACK_ORDER = ("clarabel", "piqp", "osqp", "proxqp")
+#: the COPS set of sqpkit.testing: bench/results/large.md). PIQP first when installed
+#: (``sqpkit[piqp]``; its sparse solver kept and updated while the QPs' pattern stays,
+#: :mod:`sqpkit.qp.piqp_`): on the COPS problems sqpkit solves (chain, robot, steering,
+#: torsion, bearing, minsurf at n = 100-10 000) it took the same or fewer SQP iterations than
+#: Clarabel and 1.3-2x less time per solve; else Clarabel, a core dependency. ProxQP last:
+#: where Clarabel and PIQP fail, one ProxQP call took 2-15 s at n = 1 152-1 810 (COPS catmix,
+#: robot arm), OSQP (time-limited) 0.03-0.1 s. (Equality-only QPs go to one KKT factorisation
+#: first: :mod:`sqpkit.qp.kkt_`.)
+DEFAULT_SPARSE_BACKEND = "piqp" if importlib.util.find_spec("piqp") is not None else "clarabel"
+SPARSE_FALLBACK_ORDER = ("piqp", "clarabel", "osqp", "proxqp")
 
 _FACTORIES: dict[str, Callable[..., QPBackend]] = {}
 
