@@ -199,9 +199,15 @@ class InertiaCorrection:
         self._chol = Cholmod() if Cholmod.available() else None
         self._pattern: _Pattern | None = None  # (the matrices' pattern, kept: see _Pattern)
 
-    def _pd(self, M: sp.csc_matrix) -> bool:
+    def _pd(self, data: np.ndarray) -> bool:
+        """Whether the matrix of ``data`` on the kept pattern is positive definite."""
+        pat = self._pattern
+        assert pat is not None
         self.n_factorisations += 1
-        return _positive_definite(M, float(np.abs(M.diagonal()).max(initial=0.0)), self._chol)
+        scale = float(np.abs(data[pat.diag]).max(initial=0.0))
+        if self._chol is not None:
+            return self._chol.positive_definite_on(pat, data, scale)
+        return _positive_definite(pat.matrix(data), scale)
 
     def __call__(self, H: Any, A: Any = None, t: np.ndarray | None = None
                  ) -> sp.csc_matrix | None:
@@ -221,15 +227,13 @@ class InertiaCorrection:
         scale = self.scale = max(SCALE_MIN, norm)
         floor = self.floor * scale
         H.sum_duplicates()
-        self._pattern = _Pattern.covering(self._pattern, H)
-        if not floor:
-            M = self._pattern.matrix(self._pattern.scatter(H))
-            if self._pd(M):
-                self.last_shift = 0.0
-                return M
-        base, ok = self._augment(H, A, t, norm)
+        self._pattern, (Hd,) = _Pattern.covering(self._pattern, H)
+        if not floor and self._pd(Hd):
+            self.last_shift = 0.0
+            return self._pattern.matrix(Hd)
+        base, ok = self._augment(H, Hd, A, t, norm)
         if ok and not floor:
-            return base
+            return self._pattern.matrix(base)
         return self._shift(base, scale, floor, ok)
 
     def note_step(self, alpha: float) -> None:
@@ -243,14 +247,14 @@ class InertiaCorrection:
         elif alpha >= 1.0:
             self.floor = self.floor / FLOOR_GROWTH if self.floor > FLOOR_FIRST else 0.0
 
-    def _augment(self, H: sp.csc_matrix, A: Any, t: np.ndarray | None, norm: float
-                 ) -> tuple[sp.csc_matrix, bool]:
+    def _augment(self, H: sp.csc_matrix, Hd: np.ndarray, A: Any, t: np.ndarray | None,
+                 norm: float) -> tuple[np.ndarray, bool]:
         """``(H + rho A^T A, True)`` when positive definite for a ``rho`` of the schedule,
-        else the last one tried (``H`` without rows) and False, on the kept pattern (grown to
-        hold ``A^T A``); ``self.linear`` is set to the matching ``-rho A^T t``."""
-        assert self._pattern is not None
+        else the last one tried (``H`` without rows) and False: the data on the kept pattern
+        (grown to hold ``A^T A``; ``Hd``: ``H``'s data on it before); ``self.linear`` is set
+        to the matching ``-rho A^T t``."""
         if A is None or not A.shape[0]:
-            return self._pattern.matrix(self._pattern.scatter(H)), False
+            return Hd, False
         A = sp.csr_matrix(A, dtype=float)
         norms = np.sqrt(np.asarray(A.multiply(A).sum(axis=1)).ravel())
         inv = 1.0 / np.where(norms > 0.0, norms, 1.0)
@@ -258,12 +262,14 @@ class InertiaCorrection:
         At_t = None if t is None else A.T @ (inv * t)
         AtA = (A.T @ A).tocsc()
         AtA.sum_duplicates()
-        common = self._pattern = _Pattern.covering(self._pattern, H, AtA)
-        Hd, AtAd = common.scatter(H), common.scatter(AtA)
+        old = self._pattern
+        self._pattern, (AtAd,) = _Pattern.covering(old, AtA)
+        if self._pattern is not old:  # (grown: H's data on the new pattern)
+            Hd = self._pattern.scatter(H)
         ratio = AUGMENT_FIRST
         while True:
             rho = min(ratio * norm, AUGMENT_RHO_MAX)
-            M = common.matrix(Hd + rho * AtAd)
+            M = Hd + rho * AtAd
             if self._pd(M):
                 self.last_shift, self.last_ratio = 0.0, ratio
                 self.n_augmented += 1
@@ -275,27 +281,27 @@ class InertiaCorrection:
                 return M, False
             ratio = min(ratio * AUGMENT_GROWTH, AUGMENT_MAX)
 
-    def _shift(self, base: sp.csc_matrix, scale: float, floor: float, ok: bool
+    def _shift(self, base: np.ndarray, scale: float, floor: float, ok: bool
                ) -> sp.csc_matrix | None:
-        """``base + delta I`` (``base`` on the kept pattern, which has the diagonal), the
-        smallest ``delta`` of the schedule that passes the test."""
+        """``base + delta I`` (``base``: data on the kept pattern, which has the diagonal),
+        the smallest ``delta`` of the schedule that passes the test."""
         common = self._pattern
         assert common is not None
         if ok:  # (positive definite already: the floor only)
             self.last_shift = floor
             self.n_shifted += 1
-            return common.shifted(base.data, floor)
+            return common.matrix(common.shifted(base, floor))
         if self.last_shift > 0.0:
             delta, growth = max(SHIFT_MIN * scale, SHIFT_DECREASE * self.last_shift), SHIFT_GROWTH
         else:
             delta, growth = SHIFT_FIRST * scale, SHIFT_GROWTH_FIRST
         delta = max(delta, floor)
         for _ in range(SHIFT_TRIES):
-            M = common.shifted(base.data, delta)
+            M = common.shifted(base, delta)
             if self._pd(M):
                 self.last_shift = delta
                 self.n_shifted += 1
-                return M
+                return common.matrix(M)
             delta *= growth
             growth = SHIFT_GROWTH
         return None
@@ -318,38 +324,46 @@ class _Pattern:
         self.diag = np.searchsorted(self.key, np.arange(n, dtype=np.int64) * (n + 1))
 
     @staticmethod
-    def covering(old: _Pattern | None, *Ms: sp.csc_matrix) -> _Pattern:
-        """``old`` when it holds every nonzero entry of ``Ms``, else the union of ``old``,
-        ``Ms`` and the diagonal."""
-        if old is not None and all(old._holds(M) for M in Ms):
-            return old
+    def covering(old: _Pattern | None, *Ms: sp.csc_matrix
+                 ) -> tuple[_Pattern, list[np.ndarray]]:
+        """``old`` when it holds every nonzero entry of ``Ms`` (CSC, canonical), else the
+        union of ``old``, ``Ms`` and the diagonal; and the data of ``Ms`` on it."""
+        if old is not None:
+            data = [old._place(M) for M in Ms]
+            if all(d is not None for d in data):
+                return old, data  # type: ignore[return-value]
         n = Ms[0].shape[0]
         parts = [abs(M) for M in Ms] + [sp.identity(n, format="csc")]
         if old is not None:
             parts.append(old.matrix(np.ones(old.key.size)))
-        return _Pattern(sp.csc_matrix(sum(parts[1:], parts[0])))
+        new = _Pattern(sp.csc_matrix(sum(parts[1:], parts[0])))
+        return new, [new.scatter(M) for M in Ms]
 
-    def _holds(self, M: sp.csc_matrix) -> bool:
-        k = _keys(M)[M.data != 0.0]
+    def _place(self, M: sp.csc_matrix) -> np.ndarray | None:
+        """The data of ``M`` on this pattern, None when it has an entry outside it."""
+        nz = M.data != 0.0  # (an explicit zero adds nothing, and may be off the pattern)
+        k = _keys(M)[nz]
         pos = np.searchsorted(self.key, k)
-        return bool(np.all(pos < self.key.size)) and bool(
-            np.array_equal(self.key[np.minimum(pos, self.key.size - 1)], k))
+        if k.size and (pos[-1] >= self.key.size or not np.array_equal(self.key[pos], k)):
+            return None
+        out = np.zeros(self.key.size)
+        out[pos] = M.data[nz]
+        return out
 
     def scatter(self, M: sp.csc_matrix) -> np.ndarray:
         """The data of ``M`` (CSC, canonical, held by this pattern) on this pattern."""
-        nz = M.data != 0.0  # (an explicit zero adds nothing, and may be off the pattern)
-        out = np.zeros(self.key.size)
-        out[np.searchsorted(self.key, _keys(M)[nz])] = M.data[nz]
+        out = self._place(M)
+        assert out is not None
         return out
 
     def matrix(self, data: np.ndarray) -> sp.csc_matrix:
         return sp.csc_matrix((data, self.indices, self.indptr), shape=self.shape)
 
-    def shifted(self, data: np.ndarray, delta: float) -> sp.csc_matrix:
-        """The matrix of ``data`` (on this pattern) plus ``delta I``."""
+    def shifted(self, data: np.ndarray, delta: float) -> np.ndarray:
+        """The data of the matrix of ``data`` (on this pattern) plus ``delta I``."""
         out = data.copy()
         out[self.diag] += delta
-        return self.matrix(out)
+        return out
 
 
 def _keys(M: sp.csc_matrix) -> np.ndarray:
@@ -515,7 +529,7 @@ class Cholmod:
             F = _cholmod.symbolic(A) if perm is None else \
                 _cholmod.symbolic(A, p=_cvx_matrix(perm.astype(np.int64)))
         self.n_symbolic += 1
-        e = (M.shape, M.indptr.copy(), M.indices.copy(), low, A, F)
+        e = (M.shape, M.indptr.copy(), M.indices.copy(), low, A, F, None)
         self._cache.insert(0, e)
         del self._cache[CHOLMOD_PATTERNS:]
         return e
@@ -525,8 +539,11 @@ class Cholmod:
         pivot (Cholesky: ``M`` is not positive definite; LDL^T: a zero pivot). ``perm``: a
         callable giving the elimination order for a new pattern (else AMD's)."""
         e = self._entry(M) if perm is None else self._entry_with(M, perm)
+        return self._numeric(e, M.data)
+
+    def _numeric(self, e: tuple[Any, ...], data: np.ndarray) -> Any:
         A, F = e[4], e[5]
-        A.V = _cvx_matrix(M.data[e[3]])
+        A.V = _cvx_matrix(data[e[3]])
         self.n_numeric += 1
         try:
             with _cholmod_mode(self.ldl):
@@ -541,6 +558,22 @@ class Cholmod:
                     and np.array_equal(e[2], M.indices):
                 return self._entry(M)
         return self._entry(M, perm())
+
+    def positive_definite_on(self, pat: Any, data: np.ndarray, scale: float) -> bool:
+        """:meth:`positive_definite` of the matrix of ``data`` on the pattern ``pat`` (with
+        ``shape``, ``indptr``, ``indices``: sorted CSC); its analysis is found by identity."""
+        if pat.shape[0] == 0:
+            return True
+        e = next((e for e in self._cache if e[6] is pat), None)
+        if e is None:
+            M = sp.csc_matrix((data, pat.indices, pat.indptr), shape=pat.shape)
+            e = self._entry(M)
+            self._cache[0] = e = (*e[:6], pat)
+        F = self._numeric(e, data)
+        if F is None:
+            return False
+        piv = np.asarray(_cholmod.diag(F)).ravel() ** 2
+        return bool(np.all(piv > max(PIVOT_TOL * scale, PIVOT_ABS)))
 
     def positive_definite(self, M: sp.csc_matrix, scale: float) -> bool:
         """Whether ``M`` is positive definite with every pivot ``L_kk^2`` above
