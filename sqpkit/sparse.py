@@ -553,10 +553,12 @@ class Cholmod:
         return F
 
     def _entry_with(self, M: sp.csc_matrix, perm: Any) -> tuple[Any, ...]:
-        for e in self._cache:
+        for k, e in enumerate(self._cache):
             if e[0] == M.shape and np.array_equal(e[1], M.indptr) \
                     and np.array_equal(e[2], M.indices):
-                return self._entry(M)
+                if k:  # (most recent first)
+                    self._cache.insert(0, self._cache.pop(k))
+                return e
         return self._entry(M, perm())
 
     def positive_definite_on(self, pat: Any, data: np.ndarray, scale: float) -> bool:
