@@ -31,7 +31,16 @@ import scipy.sparse as sp
 from .base import QPAnswer, QPData
 from .qpsolvers_ import QpsolversBackend
 
-__all__ = ["PiqpBackend"]
+__all__ = ["PiqpBackend", "SPARSE_OPTIONS"]
+
+#: Settings of the sparse solver only (before ``qp_options``, which override them; the dense
+#: QPs keep qpsolvers' path and :data:`~sqpkit.qp.qpsolvers_.DEFAULT_OPTIONS` unchanged):
+#: iterative refinement of every KKT solve, not only at small regularisations (ours, measured
+#: on the QPs of the COPS runs: the first QP of the robot arm at n = 1 810 ended
+#: ``PIQP_MAX_ITER_REACHED`` after 250 iterations without it and takes 9 with it; on COPS'
+#: steering at n = 4 006 the seven QPs take 54 iterations, not 183; on catmix at n = 577, 3 of
+#: 327 QPs fail, not 62; torsion, bearing, minimal surface: the same iterations).
+SPARSE_OPTIONS: dict[str, Any] = {"iterative_refinement_always_enabled": True}
 
 
 def _pattern(M: sp.csc_matrix) -> tuple[tuple[int, int], np.ndarray, np.ndarray]:
@@ -120,7 +129,7 @@ class PiqpBackend(QpsolversBackend):
 
         solver = piqp.SparseSolver()
         solver.settings.verbose = False
-        for k, v in self.options.items():
+        for k, v in {**SPARSE_OPTIONS, **self.options}.items():
             setattr(solver.settings, k, v)
         return solver
 
