@@ -198,6 +198,7 @@ class InertiaCorrection:
         # (the factorisations, their symbolic analyses kept per pattern)
         self._chol = Cholmod() if Cholmod.available() else None
         self._pattern: _Pattern | None = None  # (the matrices' pattern, kept: see _Pattern)
+        self._schedule_failed = False  # (the last augmentation failed at its largest rho)
 
     def _pd(self, data: np.ndarray) -> bool:
         """Whether the matrix of ``data`` on the kept pattern is positive definite."""
@@ -266,20 +267,34 @@ class InertiaCorrection:
         self._pattern, (AtAd,) = _Pattern.covering(old, AtA)
         if self._pattern is not old:  # (grown: H's data on the new pattern)
             Hd = self._pattern.scatter(H)
-        ratio = AUGMENT_FIRST
-        while True:
-            rho = min(ratio * norm, AUGMENT_RHO_MAX)
+        schedule = _augment_schedule(norm)
+        # (H + rho A^T A is positive definite for every rho above one that makes it so, A^T A
+        # being positive semidefinite: when the schedule's last try failed at the previous
+        # iterate it goes first, and when it fails again so would every smaller rho: the same
+        # matrix as trying them in order, without their factorisations)
+        known = -1  # (a try known to pass)
+        if self._schedule_failed and len(schedule) > 1:
+            ratio, rho = schedule[-1]
             M = Hd + rho * AtAd
-            if self._pd(M):
+            if not self._pd(M):
+                return self._augment_failed(ratio, rho, M, At_t)
+            known = len(schedule) - 1
+        for k, (ratio, rho) in enumerate(schedule):
+            M = Hd + rho * AtAd
+            if k == known or self._pd(M):
                 self.last_shift, self.last_ratio = 0.0, ratio
                 self.n_augmented += 1
                 self.linear = None if At_t is None else -rho * At_t
+                self._schedule_failed = False
                 return M, True
-            if ratio >= AUGMENT_MAX or rho >= AUGMENT_RHO_MAX:
-                self.last_ratio = ratio
-                self.linear = None if At_t is None else -rho * At_t
-                return M, False
-            ratio = min(ratio * AUGMENT_GROWTH, AUGMENT_MAX)
+        return self._augment_failed(ratio, rho, M, At_t)
+
+    def _augment_failed(self, ratio: float, rho: float, M: np.ndarray,
+                        At_t: np.ndarray | None) -> tuple[np.ndarray, bool]:
+        self.last_ratio = ratio
+        self.linear = None if At_t is None else -rho * At_t
+        self._schedule_failed = True
+        return M, False
 
     def _shift(self, base: np.ndarray, scale: float, floor: float, ok: bool
                ) -> sp.csc_matrix | None:
@@ -305,6 +320,18 @@ class InertiaCorrection:
             delta *= growth
             growth = SHIFT_GROWTH
         return None
+
+
+def _augment_schedule(norm: float) -> list[tuple[float, float]]:
+    """The augmentation's tries ``(ratio, rho)``: ``rho = min(ratio * norm, AUGMENT_RHO_MAX)``,
+    ratio from AUGMENT_FIRST times AUGMENT_GROWTH up to AUGMENT_MAX or the cap of rho."""
+    out, ratio = [], AUGMENT_FIRST
+    while True:
+        rho = min(ratio * norm, AUGMENT_RHO_MAX)
+        out.append((ratio, rho))
+        if ratio >= AUGMENT_MAX or rho >= AUGMENT_RHO_MAX:
+            return out
+        ratio = min(ratio * AUGMENT_GROWTH, AUGMENT_MAX)
 
 
 class _Pattern:

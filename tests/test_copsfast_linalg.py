@@ -148,3 +148,21 @@ def test_sparse_solve_uses_the_default_sparse_backend():
     res = sqpkit.SQP(hessian=sqpkit.Exact(correction="inertia"), sparse=True).solve(
         p.sqpkit_problem(), np.array(p.x0))
     assert res.success and set(res.qp_solvers) <= {DEFAULT_SPARSE_BACKEND, "kkt"}
+
+
+def test_a_failed_augmentation_is_retried_from_its_largest_rho_with_the_same_matrix():
+    n = 30
+    H = sp.csc_matrix(sp.diags(np.r_[-1.0, np.ones(n - 1)]))  # indefinite on A's null space
+    A = sp.csr_matrix(sp.eye(5, n, k=2))  # (rows without variable 0: no rho can help)
+    ic = S.InertiaCorrection()
+    M1 = _corrected(ic, H, A)
+    first = ic.n_factorisations
+    M2 = _corrected(ic, H, A)
+    # the second call: the largest rho (fails), then the shifts, not the whole schedule again
+    assert ic.n_factorisations - first < first
+    ref = S.InertiaCorrection()
+    assert (_corrected(ref, H, A) != M1).nnz == 0
+    ref._schedule_failed = False  # (forget the failure: the whole schedule in order)
+    R2 = _corrected(ref, H, A)
+    assert (M2 != R2).nnz == 0 and ref.last_shift == ic.last_shift
+    assert np.linalg.eigvalsh(M2.toarray()).min() > 0.0
