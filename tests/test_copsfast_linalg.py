@@ -166,3 +166,19 @@ def test_a_failed_augmentation_is_retried_from_its_largest_rho_with_the_same_mat
     R2 = _corrected(ref, H, A)
     assert (M2 != R2).nnz == 0 and ref.last_shift == ic.last_shift
     assert np.linalg.eigvalsh(M2.toarray()).min() > 0.0
+
+
+def test_piqp_retries_a_max_iter_solve_with_refinement_unless_the_options_set_it():
+    from sqpkit.qp.piqp_ import PiqpBackend
+
+    qp = _equality_qp(30, 10, 1)
+    lo = qp.lo.copy()
+    lo[qp.n:] -= 1.0  # (inequality rows: PIQP's interior point)
+    qp = QPData.stacked(qp.P, qp.q, qp.C, lo, qp.up)
+    be = PiqpBackend({"max_iter": 1})
+    assert not be.solve(qp).found and be.n_retry == 1
+    be = PiqpBackend({"max_iter": 1, "iterative_refinement_always_enabled": False})
+    assert not be.solve(qp).found and be.n_retry == 0
+    be = PiqpBackend()
+    ans = be.solve(qp)
+    assert ans.found and be.n_retry == 0 and acceptable(qp, ans, 1e-8)

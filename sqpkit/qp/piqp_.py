@@ -31,16 +31,16 @@ import scipy.sparse as sp
 from .base import QPAnswer, QPData
 from .qpsolvers_ import QpsolversBackend
 
-__all__ = ["PiqpBackend", "SPARSE_OPTIONS"]
+__all__ = ["PiqpBackend", "RETRY_OPTIONS"]
 
-#: Settings of the sparse solver only (before ``qp_options``, which override them; the dense
-#: QPs keep qpsolvers' path and :data:`~sqpkit.qp.qpsolvers_.DEFAULT_OPTIONS` unchanged):
-#: iterative refinement of every KKT solve, not only at small regularisations (ours, measured
-#: on the QPs of the COPS runs: the first QP of the robot arm at n = 1 810 ended
-#: ``PIQP_MAX_ITER_REACHED`` after 250 iterations without it and takes 9 with it; on COPS'
-#: steering at n = 4 006 the seven QPs take 54 iterations, not 183; on catmix at n = 577, 3 of
-#: 327 QPs fail, not 62; torsion, bearing, minimal surface: the same iterations).
-SPARSE_OPTIONS: dict[str, Any] = {"iterative_refinement_always_enabled": True}
+#: A sparse solve that ends ``PIQP_MAX_ITER_REACHED`` is solved again, from the same set-up,
+#: with these settings (unless ``qp_options`` sets them): iterative refinement of every KKT
+#: solve, not only at small regularisations (ours, measured on the QPs of the COPS runs: the
+#: first QP of the robot arm at n = 1 810 ends ``PIQP_MAX_ITER_REACHED`` after 250
+#: iterations without it and takes 9 with it; on catmix at n = 577, 3 of 327 QPs fail, not 62.
+#: Not the first try: on the Goddard rocket at n = 205, 80 of 400 QPs that take 9 iterations
+#: without it reach the limit with it.)
+RETRY_OPTIONS: dict[str, Any] = {"iterative_refinement_always_enabled": True}
 
 
 def _pattern(M: sp.csc_matrix) -> tuple[tuple[int, int], np.ndarray, np.ndarray]:
@@ -61,6 +61,8 @@ class PiqpBackend(QpsolversBackend):
     ----------
     n_setup, n_update : int
         How many sparse solves began with a fresh ``setup`` and how many with an ``update``.
+    n_retry : int
+        How many sparse solves were solved again with :data:`RETRY_OPTIONS`.
     """
 
     def __init__(self, options: dict[str, Any] | None = None):
@@ -70,6 +72,7 @@ class PiqpBackend(QpsolversBackend):
         self._split_cache: tuple | None = None
         self.n_setup = 0
         self.n_update = 0
+        self.n_retry = 0
 
     def solve(self, qp: QPData, x0: np.ndarray | None = None, lam0: np.ndarray | None = None,
               z0: np.ndarray | None = None) -> QPAnswer:
@@ -129,9 +132,28 @@ class PiqpBackend(QpsolversBackend):
 
         solver = piqp.SparseSolver()
         solver.settings.verbose = False
-        for k, v in {**SPARSE_OPTIONS, **self.options}.items():
+        for k, v in self.options.items():
             setattr(solver.settings, k, v)
         return solver
+
+    def _retry(self) -> Any:
+        """The last QP solved again with :data:`RETRY_OPTIONS` (those ``qp_options`` does not
+        set), which are then reset for the next QPs; its status."""
+        import piqp
+
+        retry = {k: v for k, v in RETRY_OPTIONS.items() if k not in self.options}
+        if not retry:
+            return piqp.PIQP_MAX_ITER_REACHED
+        settings = self._solver.settings
+        saved = {k: getattr(settings, k) for k in retry}
+        for k, v in retry.items():
+            setattr(settings, k, v)
+        self.n_retry += 1
+        try:
+            return self._solver.solve()
+        finally:
+            for k, v in saved.items():
+                setattr(settings, k, v)
 
     def _solve_sparse(self, qp: QPData, t0: float) -> QPAnswer:
         import piqp
@@ -150,6 +172,8 @@ class PiqpBackend(QpsolversBackend):
             self._key = key
             self.n_setup += 1
         status = self._solver.solve()
+        if status == piqp.PIQP_MAX_ITER_REACHED:
+            status = self._retry()
         dt = time.perf_counter() - t0
         if status != piqp.PIQP_SOLVED:
             # (a setup PIQP refused, e.g. a setting its sparse solver does not take, leaves the
