@@ -182,3 +182,18 @@ def test_piqp_retries_a_max_iter_solve_with_refinement_unless_the_options_set_it
     be = PiqpBackend()
     ans = be.solve(qp)
     assert ans.found and be.n_retry == 0 and acceptable(qp, ans, 1e-8)
+
+
+def test_without_cvxopt_superlu_serves(monkeypatch):
+    monkeypatch.setattr(S, "_cholmod", None)
+    qp = _equality_qp(40, 12, 2)
+    kkt = EqualityKKT()
+    ans = kkt.solve(qp)
+    assert ans.found and kkt.n_lu == 1 and kkt.n_ldl == 0 and acceptable(qp, ans, 1e-10)
+    ic = S.InertiaCorrection()
+    assert ic._chol is None
+    H = _banded(60, -0.5, 1)
+    M = _corrected(ic, H, sp.csr_matrix(sp.eye(10, 60)))
+    assert np.linalg.eigvalsh(M.toarray()).min() > 0.0
+    assert S._positive_definite(_banded(60, 6.0, 1), 6.0)
+    assert not S._positive_definite(_banded(60, -1.0, 1), 1.0)
