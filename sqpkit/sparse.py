@@ -195,10 +195,20 @@ class InertiaCorrection:
         self.n_factorisations = 0
         self.n_augmented = 0
         self.n_shifted = 0
+        # (the factorisations, their symbolic analyses kept per pattern)
+        self._chol = Cholmod() if Cholmod.available() else None
+        self._pattern: _Pattern | None = None  # (the matrices' pattern, kept: see _Pattern)
+        self._schedule_failed = False  # (the last augmentation failed at its largest rho)
 
-    def _pd(self, M: sp.csc_matrix) -> bool:
+    def _pd(self, data: np.ndarray) -> bool:
+        """Whether the matrix of ``data`` on the kept pattern is positive definite."""
+        pat = self._pattern
+        assert pat is not None
         self.n_factorisations += 1
-        return _positive_definite(M, float(np.abs(M.diagonal()).max(initial=0.0)))
+        scale = float(np.abs(data[pat.diag]).max(initial=0.0))
+        if self._chol is not None:
+            return self._chol.positive_definite_on(pat, data, scale)
+        return _positive_definite(pat.matrix(data), scale)
 
     def __call__(self, H: Any, A: Any = None, t: np.ndarray | None = None
                  ) -> sp.csc_matrix | None:
@@ -211,21 +221,21 @@ class InertiaCorrection:
         self.linear = None
         H = sp.csc_matrix(H, dtype=float)
         H = ((H + H.T) * 0.5).tocsc()
-        n = H.shape[0]
-        eye = sp.identity(n, format="csc")
         norm = float(np.max(np.asarray(abs(H).sum(axis=1)), initial=0.0))
         if norm == 0.0:
             self.n_shifted += 1
-            return (H + ZERO_SHIFT * eye).tocsc()
+            return (H + ZERO_SHIFT * sp.identity(H.shape[0], format="csc")).tocsc()
         scale = self.scale = max(SCALE_MIN, norm)
         floor = self.floor * scale
-        if not floor and self._pd(H):
+        H.sum_duplicates()
+        self._pattern, (Hd,) = _Pattern.covering(self._pattern, H)
+        if not floor and self._pd(Hd):
             self.last_shift = 0.0
-            return H
-        base, ok = self._augment(H, A, t, norm)
+            return self._pattern.matrix(Hd)
+        base, ok = self._augment(H, Hd, A, t, norm)
         if ok and not floor:
-            return base
-        return self._shift(base, eye, scale, floor, ok)
+            return self._pattern.matrix(base)
+        return self._shift(base, scale, floor, ok)
 
     def note_step(self, alpha: float) -> None:
         """The line search took ``alpha`` along the step of the last matrix: a short step
@@ -238,54 +248,157 @@ class InertiaCorrection:
         elif alpha >= 1.0:
             self.floor = self.floor / FLOOR_GROWTH if self.floor > FLOOR_FIRST else 0.0
 
-    def _augment(self, H: sp.csc_matrix, A: Any, t: np.ndarray | None, norm: float
-                 ) -> tuple[sp.csc_matrix, bool]:
-        """``(H + rho A^T A, True)`` when positive definite for a ``rho`` of the schedule, else
-        the last one tried (``H`` without rows) and False; ``self.linear`` is set to the
-        matching ``-rho A^T t``."""
+    def _augment(self, H: sp.csc_matrix, Hd: np.ndarray, A: Any, t: np.ndarray | None,
+                 norm: float) -> tuple[np.ndarray, bool]:
+        """``(H + rho A^T A, True)`` when positive definite for a ``rho`` of the schedule,
+        else the last one tried (``H`` without rows) and False: the data on the kept pattern
+        (grown to hold ``A^T A``; ``Hd``: ``H``'s data on it before); ``self.linear`` is set
+        to the matching ``-rho A^T t``."""
         if A is None or not A.shape[0]:
-            return H, False
+            return Hd, False
         A = sp.csr_matrix(A, dtype=float)
         norms = np.sqrt(np.asarray(A.multiply(A).sum(axis=1)).ravel())
         inv = 1.0 / np.where(norms > 0.0, norms, 1.0)
         A = sp.diags(inv) @ A
         At_t = None if t is None else A.T @ (inv * t)
         AtA = (A.T @ A).tocsc()
-        ratio = AUGMENT_FIRST
-        while True:
-            rho = min(ratio * norm, AUGMENT_RHO_MAX)
-            M = (H + rho * AtA).tocsc()
-            if self._pd(M):
+        AtA.sum_duplicates()
+        old = self._pattern
+        self._pattern, (AtAd,) = _Pattern.covering(old, AtA)
+        if self._pattern is not old:  # (grown: H's data on the new pattern)
+            Hd = self._pattern.scatter(H)
+        schedule = _augment_schedule(norm)
+        # (H + rho A^T A is positive definite for every rho above one that makes it so, A^T A
+        # being positive semidefinite: when the schedule's last try failed at the previous
+        # iterate it goes first, and when it fails again so would every smaller rho: the same
+        # matrix as trying them in order, without their factorisations)
+        known = -1  # (a try known to pass)
+        if self._schedule_failed and len(schedule) > 1:
+            ratio, rho = schedule[-1]
+            M = Hd + rho * AtAd
+            if not self._pd(M):
+                return self._augment_failed(ratio, rho, M, At_t)
+            known = len(schedule) - 1
+        for k, (ratio, rho) in enumerate(schedule):
+            M = Hd + rho * AtAd
+            if k == known or self._pd(M):
                 self.last_shift, self.last_ratio = 0.0, ratio
                 self.n_augmented += 1
                 self.linear = None if At_t is None else -rho * At_t
+                self._schedule_failed = False
                 return M, True
-            if ratio >= AUGMENT_MAX or rho >= AUGMENT_RHO_MAX:
-                self.last_ratio = ratio
-                self.linear = None if At_t is None else -rho * At_t
-                return M, False
-            ratio = min(ratio * AUGMENT_GROWTH, AUGMENT_MAX)
+        return self._augment_failed(ratio, rho, M, At_t)
 
-    def _shift(self, base: sp.csc_matrix, eye: sp.csc_matrix, scale: float, floor: float,
-               ok: bool) -> sp.csc_matrix | None:
+    def _augment_failed(self, ratio: float, rho: float, M: np.ndarray,
+                        At_t: np.ndarray | None) -> tuple[np.ndarray, bool]:
+        self.last_ratio = ratio
+        self.linear = None if At_t is None else -rho * At_t
+        self._schedule_failed = True
+        return M, False
+
+    def _shift(self, base: np.ndarray, scale: float, floor: float, ok: bool
+               ) -> sp.csc_matrix | None:
+        """``base + delta I`` (``base``: data on the kept pattern, which has the diagonal),
+        the smallest ``delta`` of the schedule that passes the test."""
+        common = self._pattern
+        assert common is not None
         if ok:  # (positive definite already: the floor only)
             self.last_shift = floor
             self.n_shifted += 1
-            return (base + floor * eye).tocsc()
+            return common.matrix(common.shifted(base, floor))
         if self.last_shift > 0.0:
             delta, growth = max(SHIFT_MIN * scale, SHIFT_DECREASE * self.last_shift), SHIFT_GROWTH
         else:
             delta, growth = SHIFT_FIRST * scale, SHIFT_GROWTH_FIRST
         delta = max(delta, floor)
         for _ in range(SHIFT_TRIES):
-            M = (base + delta * eye).tocsc()
+            M = common.shifted(base, delta)
             if self._pd(M):
                 self.last_shift = delta
                 self.n_shifted += 1
-                return M
+                return common.matrix(M)
             delta *= growth
             growth = SHIFT_GROWTH
         return None
+
+
+def _augment_schedule(norm: float) -> list[tuple[float, float]]:
+    """The augmentation's tries ``(ratio, rho)``: ``rho = min(ratio * norm, AUGMENT_RHO_MAX)``,
+    ratio from AUGMENT_FIRST times AUGMENT_GROWTH up to AUGMENT_MAX or the cap of rho."""
+    out, ratio = [], AUGMENT_FIRST
+    while True:
+        rho = min(ratio * norm, AUGMENT_RHO_MAX)
+        out.append((ratio, rho))
+        if ratio >= AUGMENT_MAX or rho >= AUGMENT_RHO_MAX:
+            return out
+        ratio = min(ratio * AUGMENT_GROWTH, AUGMENT_MAX)
+
+
+class _Pattern:
+    """One CSC pattern (sorted, with the whole diagonal) for the inertia correction's matrices
+    ``H``, ``H + rho A^T A``, ``H + rho A^T A + delta I``: each is a data array on it (the same
+    sums, entry by entry, as SciPy's sparse additions), so a try costs no sparse addition or
+    conversion, and its factorisations share one symbolic analysis. The correction keeps it
+    from one iteration to the next and grows it (:meth:`covering`) only when a new matrix has
+    an entry outside it (a row that becomes active for the first time): the QP backends and
+    CHOLMOD then see one pattern for many iterations (PIQP's ``update``, one AMD order)."""
+
+    def __init__(self, pat: sp.csc_matrix) -> None:
+        pat.sort_indices()
+        n = pat.shape[0]
+        self.shape, self.indptr, self.indices = pat.shape, pat.indptr, pat.indices
+        self.key = _keys(pat)
+        self.diag = np.searchsorted(self.key, np.arange(n, dtype=np.int64) * (n + 1))
+
+    @staticmethod
+    def covering(old: _Pattern | None, *Ms: sp.csc_matrix
+                 ) -> tuple[_Pattern, list[np.ndarray]]:
+        """``old`` when it holds every nonzero entry of ``Ms`` (CSC, canonical), else the
+        union of ``old``, ``Ms`` and the diagonal; and the data of ``Ms`` on it."""
+        if old is not None:
+            data = [old._place(M) for M in Ms]
+            if all(d is not None for d in data):
+                return old, data  # type: ignore[return-value]
+        n = Ms[0].shape[0]
+        parts = [abs(M) for M in Ms] + [sp.identity(n, format="csc")]
+        if old is not None:
+            parts.append(old.matrix(np.ones(old.key.size)))
+        new = _Pattern(sp.csc_matrix(sum(parts[1:], parts[0])))
+        return new, [new.scatter(M) for M in Ms]
+
+    def _place(self, M: sp.csc_matrix) -> np.ndarray | None:
+        """The data of ``M`` on this pattern, None when it has an entry outside it."""
+        nz = M.data != 0.0  # (an explicit zero adds nothing, and may be off the pattern)
+        k = _keys(M)[nz]
+        pos = np.searchsorted(self.key, k)
+        if k.size and (pos[-1] >= self.key.size or not np.array_equal(self.key[pos], k)):
+            return None
+        out = np.zeros(self.key.size)
+        out[pos] = M.data[nz]
+        return out
+
+    def scatter(self, M: sp.csc_matrix) -> np.ndarray:
+        """The data of ``M`` (CSC, canonical, held by this pattern) on this pattern."""
+        out = self._place(M)
+        assert out is not None
+        return out
+
+    def matrix(self, data: np.ndarray) -> sp.csc_matrix:
+        return sp.csc_matrix((data, self.indices, self.indptr), shape=self.shape)
+
+    def shifted(self, data: np.ndarray, delta: float) -> np.ndarray:
+        """The data of the matrix of ``data`` (on this pattern) plus ``delta I``."""
+        out = data.copy()
+        out[self.diag] += delta
+        return out
+
+
+def _keys(M: sp.csc_matrix) -> np.ndarray:
+    """``col * n + row`` of each stored entry of the CSC ``M`` (increasing when its indices
+    are sorted)."""
+    n = M.shape[0]
+    cols = np.repeat(np.arange(M.shape[1], dtype=np.int64), np.diff(M.indptr))
+    return cols * n + M.indices.astype(np.int64)
 
 
 def convexify_sparse(H: Any, J_eq: Any = None) -> sp.csc_matrix | None:
@@ -396,12 +509,186 @@ def _inf_norm(H: sp.csc_matrix) -> float:
     return float(np.max(np.asarray(abs(H).sum(axis=1)), initial=0.0))
 
 
-def _positive_definite(M: sp.csc_matrix, scale: float) -> bool:
-    """Whether the symmetric ``M`` is positive definite: an LU factorisation with diagonal
-    pivoting (SuperLU's symmetric mode) is an LDL^T one, whose pivots give the inertia."""
+try:  # CHOLMOD (SuiteSparse) through CVXOPT, when installed (sqpkit[cvxopt])
+    from cvxopt import cholmod as _cholmod
+    from cvxopt import matrix as _cvx_matrix
+    from cvxopt import spmatrix as _cvx_spmatrix
+except ImportError:  # pragma: no cover - the SuperLU test below serves
+    _cholmod = None
+
+
+#: Sparsity patterns whose symbolic factorisation a :class:`Cholmod` keeps (the inertia
+#: correction meets three per iteration: ``H``, ``H + rho A^T A``, that plus ``delta I``).
+CHOLMOD_PATTERNS = 4
+
+
+class Cholmod:
+    """Sparse symmetric factorisations by CHOLMOD (through CVXOPT's ``cholmod``), with the
+    symbolic analysis (AMD ordering, elimination tree) kept per sparsity pattern: the sparse
+    path's matrices keep their pattern from one iteration to the next, so each new one costs a
+    numeric factorisation only. ``ldl=False``: Cholesky ``P M P^T = L L^T`` (the positive
+    definiteness test); ``ldl=True``: ``L D L^T`` without pivoting, ``D`` of any sign (for
+    quasi-definite matrices, :mod:`sqpkit.qp.kkt_`). Only the lower triangle of ``M`` is read.
+    Nothing dense is formed."""
+
+    def __init__(self, ldl: bool = False) -> None:
+        self.ldl = ldl
+        self._cache: list[tuple[Any, ...]] = []
+        self.n_symbolic = 0
+        self.n_numeric = 0
+
+    @staticmethod
+    def available() -> bool:
+        return _cholmod is not None
+
+    def _entry(self, M: sp.csc_matrix, perm: np.ndarray | None = None) -> tuple[Any, ...]:
+        for k, e in enumerate(self._cache):
+            if e[0] == M.shape and np.array_equal(e[1], M.indptr) \
+                    and np.array_equal(e[2], M.indices):
+                if k:  # (most recent first)
+                    self._cache.insert(0, self._cache.pop(k))
+                return e
+        col = np.repeat(np.arange(M.shape[1], dtype=np.int64), np.diff(M.indptr))
+        low = M.indices >= col
+        A = _cvx_spmatrix(_cvx_matrix(M.data[low]), _cvx_matrix(M.indices[low].astype(np.int64)),
+                          _cvx_matrix(col[low]), M.shape)
+        with _cholmod_mode(self.ldl, perm is not None):
+            F = _cholmod.symbolic(A) if perm is None else \
+                _cholmod.symbolic(A, p=_cvx_matrix(perm.astype(np.int64)))
+        self.n_symbolic += 1
+        e = (M.shape, M.indptr.copy(), M.indices.copy(), low, A, F, None)
+        self._cache.insert(0, e)
+        del self._cache[CHOLMOD_PATTERNS:]
+        return e
+
+    def factor(self, M: sp.csc_matrix, perm: Any = None) -> Any:
+        """The numeric factor of ``M`` (CSC with sorted indices), None when CHOLMOD stops at a
+        pivot (Cholesky: ``M`` is not positive definite; LDL^T: a zero pivot). ``perm``: a
+        callable giving the elimination order for a new pattern (else AMD's)."""
+        e = self._entry(M) if perm is None else self._entry_with(M, perm)
+        return self._numeric(e, M.data)
+
+    def _numeric(self, e: tuple[Any, ...], data: np.ndarray) -> Any:
+        A, F = e[4], e[5]
+        A.V = _cvx_matrix(data[e[3]])
+        self.n_numeric += 1
+        try:
+            with _cholmod_mode(self.ldl):
+                _cholmod.numeric(A, F)
+        except ArithmeticError:
+            return None
+        return F
+
+    def _entry_with(self, M: sp.csc_matrix, perm: Any) -> tuple[Any, ...]:
+        for k, e in enumerate(self._cache):
+            if e[0] == M.shape and np.array_equal(e[1], M.indptr) \
+                    and np.array_equal(e[2], M.indices):
+                if k:  # (most recent first)
+                    self._cache.insert(0, self._cache.pop(k))
+                return e
+        return self._entry(M, perm())
+
+    def positive_definite_on(self, pat: Any, data: np.ndarray, scale: float) -> bool:
+        """:meth:`positive_definite` of the matrix of ``data`` on the pattern ``pat`` (with
+        ``shape``, ``indptr``, ``indices``: sorted CSC); its analysis is found by identity."""
+        if pat.shape[0] == 0:
+            return True
+        e = next((e for e in self._cache if e[6] is pat), None)
+        if e is None:
+            M = sp.csc_matrix((data, pat.indices, pat.indptr), shape=pat.shape)
+            e = self._entry(M)
+            self._cache[0] = e = (*e[:6], pat)
+        F = self._numeric(e, data)
+        if F is None:
+            return False
+        piv = np.asarray(_cholmod.diag(F)).ravel() ** 2
+        return bool(np.all(piv > max(PIVOT_TOL * scale, PIVOT_ABS)))
+
+    def positive_definite(self, M: sp.csc_matrix, scale: float) -> bool:
+        """Whether ``M`` is positive definite with every pivot ``L_kk^2`` above
+        ``max(PIVOT_TOL * scale, PIVOT_ABS)`` (the test of :func:`_positive_definite`)."""
+        if M.shape[0] == 0:
+            return True
+        F = self.factor(M)
+        if F is None:
+            return False
+        piv = np.asarray(_cholmod.diag(F)).ravel() ** 2
+        return bool(np.all(piv > max(PIVOT_TOL * scale, PIVOT_ABS)))
+
+    @staticmethod
+    def solve(F: Any, b: np.ndarray, sys: int = 0) -> np.ndarray:
+        """``M^{-1} b`` from the factor ``F`` of :meth:`factor` (``sys``: CHOLMOD's system,
+        6 for ``D^{-1} b``)."""
+        x = _cvx_matrix(b)
+        _cholmod.solve(F, x, sys=sys)
+        return np.asarray(x).ravel()
+
+
+def kkt_order(P: sp.csc_matrix, C: sp.csr_matrix) -> np.ndarray:
+    """An elimination order of the KKT matrix ``[[P, C^T], [C, -eps I]]`` that eliminates
+    each row after all its variables: the variables in AMD's order of the pattern of
+    ``P + |C|^T |C|`` (CVXOPT's ``amd``), each row right after the last of its variables.
+    Its pivots are then those of ``P`` and of the rows' Schur complement, so a dependent row
+    shows as a pivot of about ``-eps`` (with AMD's order of the whole matrix a row may come
+    first, its pivot then ``-eps`` whatever the rows)."""
+    from cvxopt import amd
+
+    n, m = P.shape[0], C.shape[0]
+    G = sp.coo_matrix(sp.tril(abs(P) + abs(C).T @ abs(C) + sp.identity(n)))
+    pv = np.asarray(amd.order(_cvx_spmatrix(_cvx_matrix(np.ones(G.nnz)),
+                                            _cvx_matrix(G.row.astype(np.int64)),
+                                            _cvx_matrix(G.col.astype(np.int64)), G.shape)
+                              )).ravel()
+    pos = np.empty(n, dtype=np.int64)
+    pos[pv] = np.arange(n)
+    last = np.full(m, -1, dtype=np.int64)
+    full = np.diff(C.indptr) > 0
+    if full.any():
+        last[full] = np.maximum.reduceat(pos[C.indices], C.indptr[:-1][full])
+    key = np.concatenate((pos.astype(float), last + 0.5))
+    return np.argsort(key, kind="stable")
+
+
+class _cholmod_mode:
+    """CVXOPT's ``cholmod.options`` set for one call and restored after it (they are CVXOPT's
+    globals, which its own solvers read): ``supernodal`` 2 (the supernodal Cholesky L L^T) or
+    0 (the simplicial L D L^T); with a given order, ``nmethods`` 1 and no postordering
+    (CHOLMOD otherwise also tries AMD and keeps the better)."""
+
+    def __init__(self, ldl: bool, ordered: bool = False) -> None:
+        self.values: dict[str, Any] = {"supernodal": 0 if ldl else 2}
+        if ordered:
+            self.values.update(nmethods=1, postorder=False)
+
+    def __enter__(self) -> None:
+        opts = _cholmod.options
+        self.saved = {k: opts.get(k, _MISSING) for k in self.values}
+        opts.update(self.values)
+
+    def __exit__(self, *exc: Any) -> None:
+        opts = _cholmod.options
+        for k, v in self.saved.items():
+            if v is _MISSING:
+                opts.pop(k, None)
+            else:
+                opts[k] = v
+
+
+_MISSING = object()
+
+
+def _positive_definite(M: sp.csc_matrix, scale: float, chol: Cholmod | None = None) -> bool:
+    """Whether the symmetric ``M`` is positive definite: CHOLMOD's sparse Cholesky when CVXOPT
+    is installed (``chol``, which keeps the symbolic analyses, or a new one), else an LU
+    factorisation with diagonal pivoting (SuperLU's symmetric mode), which is an LDL^T one
+    whose pivots give the inertia."""
     n = M.shape[0]
     if n == 0:
         return True
+    if _cholmod is not None:
+        if not M.has_sorted_indices:
+            M = M.sorted_indices()
+        return (chol or Cholmod()).positive_definite(M, scale)
     try:
         lu = spla.splu(M, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
                        options={"SymmetricMode": True})
