@@ -16,7 +16,8 @@ import scipy.sparse as sp
 
 from .kkt import KKT, KKTMeasure
 
-__all__ = ["ACTIVE_TOL", "refine_multipliers", "better_multipliers"]
+__all__ = ["ACTIVE_TOL", "refine_multipliers", "better_multipliers", "first_multipliers",
+           "least_qp_multipliers"]
 
 #: Rows and bounds within this relative distance of a side count as active when refining.
 ACTIVE_TOL = 1e-6
@@ -171,4 +172,53 @@ def first_multipliers(g: np.ndarray, J: Any, dlo: np.ndarray, dup: np.ndarray) -
     ineq_lo, ineq_up = at_lo[n:] & ~eq, at_up[n:] & ~eq
     lam[ineq_lo & (lam < 0.0)] = 0.0  # (lam >= 0 on a lower side, <= 0 on an upper one)
     lam[ineq_up & (lam > 0.0)] = 0.0
+    return lam
+
+
+#: A row or bound of the QP counts as active at its solution ``d`` within this relative distance
+#: of a side (the QP backends' accuracy is about 1e-8 relative to the data).
+QP_ACTIVE_TOL = 1e-8
+
+
+def least_qp_multipliers(r: np.ndarray, J: Any, d: np.ndarray, dlo: np.ndarray,
+                         dup: np.ndarray) -> np.ndarray:
+    """Least-squares row multipliers of a QP's solution ``d`` on its active set (sparse path):
+    ``lam`` of ``min ||J_A^T lam_A + z_A - r||^2 + eps ||(lam_A, z_A)||^2`` (``eps`` =
+    :data:`FIRST_MULTIPLIERS_REG`; ``r = g + B d`` the QP's objective gradient at ``d``, its
+    linear term included), over the rows and bounds active at ``d``; other rows 0: where the
+    system has many solutions, about the smallest. Signs are not imposed. Where the active
+    gradients are dependent (an equality row ``x_j = a`` beside the active bound
+    ``x_j >= a``, as the COPS models state their boundary conditions), a QP backend may return
+    any of infinitely many multipliers (an interior-point one, the centre of an unbounded face:
+    as large as its tolerance lets them be); these are about the smallest. One sparse
+    factorisation of ``[[I, A^T], [A, -eps I]]``; NaN entries when it is singular."""
+    import scipy.sparse.linalg as spla
+
+    m = J.shape[0]
+    n = d.size
+    Jd = J @ d
+    v = np.concatenate((d, Jd))
+    with np.errstate(invalid="ignore"):
+        near_lo = np.isfinite(dlo) & (np.abs(v - dlo) <= QP_ACTIVE_TOL
+                                      * np.maximum(1.0, np.abs(dlo)))
+        near_up = np.isfinite(dup) & (np.abs(dup - v) <= QP_ACTIVE_TOL
+                                      * np.maximum(1.0, np.abs(dup)))
+    active = near_lo | near_up | (dlo == dup)
+    rows = np.flatnonzero(active[n:])
+    bounds = np.flatnonzero(active[:n])
+    lam = np.zeros(m)
+    if rows.size == 0:
+        return lam
+    E = sp.csr_matrix((np.ones(bounds.size), (np.arange(bounds.size), bounds)),
+                      shape=(bounds.size, n))
+    A = sp.vstack([sp.csr_matrix(J)[rows], E], format="csr")
+    k = A.shape[0]
+    K = sp.bmat([[sp.identity(n), A.T], [A, -FIRST_MULTIPLIERS_REG * sp.identity(k)]],
+                format="csc")
+    try:
+        sol = spla.splu(K).solve(np.concatenate([r, np.zeros(k)]))
+    except RuntimeError:  # (singular)
+        lam[:] = np.nan
+        return lam
+    lam[rows] = sol[n:n + rows.size]
     return lam

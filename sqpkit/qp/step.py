@@ -13,16 +13,19 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
+import scipy.sparse as sp
 
 from ..kkt import _amax
+from ..multipliers import first_multipliers, least_qp_multipliers
 from ..state import Counters, Iterate, SolverState
 from .subproblem import QPSubproblemSolver, SubproblemResult
 
 __all__ = [
     "ELASTIC_TRIGGER", "ELASTIC_WEIGHT_MIN", "ELASTIC_WEIGHT_GROWTH", "ELASTIC_WEIGHT_MAX",
-    "ELASTIC_PROGRESS", "STATIONARY_VIOLATION", "Step", "QPStepper",
+    "ELASTIC_PROGRESS", "STATIONARY_VIOLATION", "LEAST_CHECK", "Step", "QPStepper",
 ]
 
 #: QP multipliers above ELASTIC_TRIGGER * max(1, ||grad f||) switch the step to elastic mode
@@ -44,6 +47,18 @@ ELASTIC_PROGRESS = 0.1
 #: The violation counts as stationary when the step reduces it by at most this, relative to
 #: max(1, violation).
 STATIONARY_VIOLATION = 1e-10
+#: On the sparse path, QP multipliers above LEAST_CHECK * max(1, ||grad f||) are compared with
+#: the least-squares ones on the QP's active set (:func:`sqpkit.multipliers.least_qp_multipliers`)
+#: and the smaller largest magnitude is the step's ``lam_max``, which sets the merit penalty
+#: (its exactness bound) and decides the elastic trigger: multipliers that are not unique (an
+#: equality row on a variable beside its active bound, as in the COPS models' boundary
+#: conditions) say nothing of the linearisation's consistency, and a backend may return
+#: arbitrarily large ones (Clarabel: 2.4e4 on the Goddard rocket's first QP, whose
+#: least-squares multipliers are at most 170). Han & Mangasarian (1979, "Exact penalty functions
+#: in nonlinear programming", Math. Programming 17): the l1 penalty is exact above the
+#: multipliers of *some* KKT point, so the smallest of them are the ones to bound. (1e3: IPOPT's
+#: ``constr_mult_init_max``, the value of :data:`sqpkit.multipliers.FIRST_MULTIPLIERS_MAX`.)
+LEAST_CHECK = 1e3
 
 
 @dataclass(slots=True)
@@ -89,6 +104,16 @@ class Step:
                 <= STATIONARY_VIOLATION * max(1.0, violation))
 
 
+def _least_multipliers(it: Iterate, B: Any, d: np.ndarray) -> np.ndarray:
+    """The least-squares row multipliers of the QP's solution ``d`` at ``it`` (NaN when they
+    cannot be computed)."""
+    r = it.g + B @ d
+    linear = getattr(B, "sqpkit_linear", None)  # (the QP's linear term: sqpkit.sparse)
+    if linear is not None:
+        r = r + linear
+    return least_qp_multipliers(r, it.J, d, it.dlo, it.dup)
+
+
 class QPStepper:
     """Solves the SQP's QP subproblems of one solve, counting them in ``counters``."""
 
@@ -97,6 +122,8 @@ class QPStepper:
         self.qp = qp
         self.counters = counters
         self.time_left = time_left
+        #: whether the last step came from the elastic QP
+        self.last_elastic = False
 
     def solve(self, B: np.ndarray, g: np.ndarray, J: np.ndarray, lo: np.ndarray,
               up: np.ndarray, rho: float, warm: tuple | None, elastic: bool = False,
@@ -109,6 +136,22 @@ class QPStepper:
         self.counters.nqp += 1
         self.counters.qp_time += sub.time
         return sub
+
+    def hessian_multipliers(self, s: SolverState) -> np.ndarray:
+        """The row multipliers of the Hessian of the next QP at ``s.it``: the last step's, but
+        on the sparse path after an elastic step, least-squares ones at the iterate
+        (:func:`~sqpkit.multipliers.first_multipliers`, zero when larger than 1e3), as IPOPT
+        recomputes its multipliers by least squares on leaving its restoration phase (Waechter
+        & Biegler 2006, section 3.3). The elastic QP's row multipliers are the penalty's
+        subgradient, of size rho where a row stays violated: in the exact Hessian they make it
+        rho times the constraints' curvature of alternating sign, which its convexification
+        shifts by as much, so the next step is rho times shorter and raises rho again (the
+        Goddard rocket and the hang glider went from rho = 1e2 to 1e10 in five iterations and
+        stayed infeasible for good)."""
+        it = s.it
+        if not (self.last_elastic and it.c.size and sp.issparse(it.J)):
+            return s.lam
+        return first_multipliers(it.g, it.J, it.dlo, it.dup)
 
     def step(self, s: SolverState, B: np.ndarray) -> Step | None:
         """The step at ``s.it`` (None when every backend failed: ``counters.qp_attempts``
@@ -127,6 +170,10 @@ class QPStepper:
         assert sub.d is not None and sub.lam is not None and sub.z is not None
         assert s.kkt is not None
         lam_max = float(_amax(np.abs(sub.lam))) if m else 0.0
+        if not sub.elastic and lam_max > LEAST_CHECK * s.kkt.scale and sp.issparse(it.J):
+            least = float(_amax(np.abs(_least_multipliers(it, B, sub.d)), initial=0.0))
+            if least < lam_max:  # (False when NaN)
+                lam_max = least
         if not sub.elastic and lam_max > ELASTIC_TRIGGER * s.kkt.scale:
             # multipliers this large mean the linearisation is nearly inconsistent (typical
             # of an infeasible problem): take the elastic step, which bounds them by rho
@@ -141,6 +188,7 @@ class QPStepper:
             lam_max = float(_amax(np.abs(sub.lam)))
         s.rho = rho
         s.inconsistent = sub.elastic and sub.lin_violation > 0.0
+        self.last_elastic = sub.elastic
         counters.last_backend = sub.backend
         counters.served[sub.backend] += 1
         if sub.backend != self.qp.primary.name and sub.fallback:
