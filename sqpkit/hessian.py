@@ -64,6 +64,24 @@ RESET_FLOOR_ABS = 1e-12
 ZERO_SHIFT_FIRST = 1e-4
 ZERO_SHIFT_GROWTH = 100.0
 ZERO_SHIFT_TRIES = 8
+#: The sparse inertia correction of a problem whose QPs are all equality-only
+#: (:func:`_equality_only`): the augmentation ``rho`` without the general bound
+#: :data:`sqpkit.sparse.AUGMENT_RHO_MAX` (only the ratio schedule's,
+#: :data:`sqpkit.sparse.AUGMENT_MAX`), and the positive-definiteness test's smallest pivot at
+#: EQUALITY_PIVOT_TOL (about 45 rounding units) times the largest diagonal entry, not
+#: :data:`sqpkit.sparse.PIVOT_TOL` (1e-12). Both general values protect the interior-point and
+#: active-set backends, which fail on larger rho or nearly singular matrices (the robot arm);
+#: an equality-only QP is solved through its KKT matrix (:class:`sqpkit.qp.kkt_.EqualityKKT`),
+#: whose solution is the same for every rho (the linear term cancels the augmentation on the
+#: rows) and whose answer is checked. By Finsler's lemma the rho that makes ``H + rho A^T A``
+#: positive definite grows as the reduced Hessian's smallest eigenvalue falls, which it does
+#: with the mesh; then the reduced pivots (of that eigenvalue's size) fall below 1e-12 rho.
+#: Measured on the hanging chain (ratio schedule, ||H||_inf = 6e-4 to 8e-5): with the general
+#: values a shift of 1e-3 to 8e-2 ||H|| at every iteration, linear convergence, and SUCCESS
+#: 9.1e-6 (nh = 1600), 3.5e-5 (3200) above IPOPT's optimum; with these, Newton steps and
+#: 3.7e-10, 5.7e-11, 4.9e-10 (1600, 3200, 6400; 1e-13 left 2.3e-7 at 3200).
+EQUALITY_RHO_MAX = math.inf
+EQUALITY_PIVOT_TOL = 1e-14
 #: A quasi-Newton matrix with a diagonal entry above this has diverged (ours: SNOPT's
 #: "Unbounded step size" 1e18 as the scale of nonsense): it is restarted from the identity
 #: before it reaches the QP backend.
@@ -215,7 +233,9 @@ class Exact(HessianStrategy):
             return _sparse.convexify_sparse_classic(H, it.J[eq] if eq.any() else None)
         again = False
         if self._correction is None:  # the first iterate (of a cold start: zero lam)
-            self._correction = _sparse.InertiaCorrection()
+            self._correction = _sparse.InertiaCorrection(
+                EQUALITY_RHO_MAX, EQUALITY_PIVOT_TOL) if _equality_only(ev) \
+                else _sparse.InertiaCorrection()
             if lam.size and not lam.any():
                 lam = first_multipliers(it.g, it.J, it.dlo, it.dup)
                 again = bool(lam.any())
@@ -228,6 +248,14 @@ class Exact(HessianStrategy):
     def note_step(self, alpha: float) -> None:
         if self._correction is not None:  # (the sparse path)
             self._correction.note_step(alpha)
+
+
+def _equality_only(ev: Evaluator) -> bool:
+    """Whether every row of the problem is an equality and no variable has a finite bound:
+    then every QP of the sparse path is equality-only and is solved through its KKT matrix
+    (:class:`sqpkit.qp.kkt_.EqualityKKT`), which the size of the augmentation does not harm."""
+    return bool(np.all(ev.cl == ev.cu)) and not np.isfinite(ev.lb).any() \
+        and not np.isfinite(ev.ub).any()
 
 
 def _no_curvature(H: Any) -> bool:

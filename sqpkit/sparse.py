@@ -186,8 +186,14 @@ class InertiaCorrection:
     Nothing dense is formed.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, rho_max: float = AUGMENT_RHO_MAX, pivot_tol: float = PIVOT_TOL) -> None:
+        #: the largest rho of the augmentation, the smallest pivot of the test (relative)
+        self.rho_max, self.pivot_tol = rho_max, pivot_tol
         self.last_shift = 0.0
+        #: the scale ||H||_inf of the matrix the last shift was for: the next starts from that
+        #: shift relative to its scale (a shift carried over in absolute terms from a Hessian
+        #: 1e7 times larger, as after an elastic step, made the steps gradient-like)
+        self.shift_scale = 1.0
         self.last_ratio = 0.0
         self.floor = 0.0  # (the least shift, relative to the scale; see note_step)
         self.linear: np.ndarray | None = None
@@ -207,8 +213,8 @@ class InertiaCorrection:
         self.n_factorisations += 1
         scale = float(np.abs(data[pat.diag]).max(initial=0.0))
         if self._chol is not None:
-            return self._chol.positive_definite_on(pat, data, scale)
-        return _positive_definite(pat.matrix(data), scale)
+            return self._chol.positive_definite_on(pat, data, scale, self.pivot_tol)
+        return _positive_definite(pat.matrix(data), scale, tol=self.pivot_tol)
 
     def __call__(self, H: Any, A: Any = None, t: np.ndarray | None = None
                  ) -> sp.csc_matrix | None:
@@ -267,7 +273,7 @@ class InertiaCorrection:
         self._pattern, (AtAd,) = _Pattern.covering(old, AtA)
         if self._pattern is not old:  # (grown: H's data on the new pattern)
             Hd = self._pattern.scatter(H)
-        schedule = _augment_schedule(norm)
+        schedule = _augment_schedule(norm, self.rho_max)
         # (H + rho A^T A is positive definite for every rho above one that makes it so, A^T A
         # being positive semidefinite: when the schedule's last try failed at the previous
         # iterate it goes first, and when it fails again so would every smaller rho: the same
@@ -302,12 +308,14 @@ class InertiaCorrection:
         the smallest ``delta`` of the schedule that passes the test."""
         common = self._pattern
         assert common is not None
+        previous = self.last_shift * scale / self.shift_scale  # (the last shift, rescaled)
+        self.shift_scale = scale
         if ok:  # (positive definite already: the floor only)
             self.last_shift = floor
             self.n_shifted += 1
             return common.matrix(common.shifted(base, floor))
-        if self.last_shift > 0.0:
-            delta, growth = max(SHIFT_MIN * scale, SHIFT_DECREASE * self.last_shift), SHIFT_GROWTH
+        if previous > 0.0:
+            delta, growth = max(SHIFT_MIN * scale, SHIFT_DECREASE * previous), SHIFT_GROWTH
         else:
             delta, growth = SHIFT_FIRST * scale, SHIFT_GROWTH_FIRST
         delta = max(delta, floor)
@@ -322,14 +330,15 @@ class InertiaCorrection:
         return None
 
 
-def _augment_schedule(norm: float) -> list[tuple[float, float]]:
-    """The augmentation's tries ``(ratio, rho)``: ``rho = min(ratio * norm, AUGMENT_RHO_MAX)``,
-    ratio from AUGMENT_FIRST times AUGMENT_GROWTH up to AUGMENT_MAX or the cap of rho."""
+def _augment_schedule(norm: float, rho_max: float = AUGMENT_RHO_MAX
+                      ) -> list[tuple[float, float]]:
+    """The augmentation's tries ``(ratio, rho)``: ``rho = min(ratio * norm, rho_max)``, ratio
+    from AUGMENT_FIRST times AUGMENT_GROWTH up to AUGMENT_MAX or the cap of rho."""
     out, ratio = [], AUGMENT_FIRST
     while True:
-        rho = min(ratio * norm, AUGMENT_RHO_MAX)
+        rho = min(ratio * norm, rho_max)
         out.append((ratio, rho))
-        if ratio >= AUGMENT_MAX or rho >= AUGMENT_RHO_MAX:
+        if ratio >= AUGMENT_MAX or rho >= rho_max:
             return out
         ratio = min(ratio * AUGMENT_GROWTH, AUGMENT_MAX)
 
@@ -588,7 +597,8 @@ class Cholmod:
                 return e
         return self._entry(M, perm())
 
-    def positive_definite_on(self, pat: Any, data: np.ndarray, scale: float) -> bool:
+    def positive_definite_on(self, pat: Any, data: np.ndarray, scale: float,
+                             tol: float = PIVOT_TOL) -> bool:
         """:meth:`positive_definite` of the matrix of ``data`` on the pattern ``pat`` (with
         ``shape``, ``indptr``, ``indices``: sorted CSC); its analysis is found by identity."""
         if pat.shape[0] == 0:
@@ -602,18 +612,18 @@ class Cholmod:
         if F is None:
             return False
         piv = np.asarray(_cholmod.diag(F)).ravel() ** 2
-        return bool(np.all(piv > max(PIVOT_TOL * scale, PIVOT_ABS)))
+        return bool(np.all(piv > max(tol * scale, PIVOT_ABS)))
 
-    def positive_definite(self, M: sp.csc_matrix, scale: float) -> bool:
+    def positive_definite(self, M: sp.csc_matrix, scale: float, tol: float = PIVOT_TOL) -> bool:
         """Whether ``M`` is positive definite with every pivot ``L_kk^2`` above
-        ``max(PIVOT_TOL * scale, PIVOT_ABS)`` (the test of :func:`_positive_definite`)."""
+        ``max(tol * scale, PIVOT_ABS)`` (the test of :func:`_positive_definite`)."""
         if M.shape[0] == 0:
             return True
         F = self.factor(M)
         if F is None:
             return False
         piv = np.asarray(_cholmod.diag(F)).ravel() ** 2
-        return bool(np.all(piv > max(PIVOT_TOL * scale, PIVOT_ABS)))
+        return bool(np.all(piv > max(tol * scale, PIVOT_ABS)))
 
     @staticmethod
     def solve(F: Any, b: np.ndarray, sys: int = 0) -> np.ndarray:
@@ -677,7 +687,8 @@ class _cholmod_mode:
 _MISSING = object()
 
 
-def _positive_definite(M: sp.csc_matrix, scale: float, chol: Cholmod | None = None) -> bool:
+def _positive_definite(M: sp.csc_matrix, scale: float, chol: Cholmod | None = None,
+                       tol: float = PIVOT_TOL) -> bool:
     """Whether the symmetric ``M`` is positive definite: CHOLMOD's sparse Cholesky when CVXOPT
     is installed (``chol``, which keeps the symbolic analyses, or a new one), else an LU
     factorisation with diagonal pivoting (SuperLU's symmetric mode), which is an LDL^T one
@@ -688,7 +699,7 @@ def _positive_definite(M: sp.csc_matrix, scale: float, chol: Cholmod | None = No
     if _cholmod is not None:
         if not M.has_sorted_indices:
             M = M.sorted_indices()
-        return (chol or Cholmod()).positive_definite(M, scale)
+        return (chol or Cholmod()).positive_definite(M, scale, tol)
     try:
         lu = spla.splu(M, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
                        options={"SymmetricMode": True})
@@ -697,4 +708,4 @@ def _positive_definite(M: sp.csc_matrix, scale: float, chol: Cholmod | None = No
     if not (np.array_equal(lu.perm_r, lu.perm_c)):
         return False  # pivoting left the diagonal: not an LDL^T factorisation (indefinite)
     piv = lu.U.diagonal()
-    return bool(np.all(piv > max(PIVOT_TOL * scale, PIVOT_ABS)))
+    return bool(np.all(piv > max(tol * scale, PIVOT_ABS)))

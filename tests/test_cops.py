@@ -210,9 +210,6 @@ def test_sqpkit_solves_the_cartpole_swing_up():
 SPARSE_SIZES = {"chain": 20, "robot": 20, "steering": 20, "rocket": 6, "glider": 6, "catmix": 3,
                 "torsion": 6, "bearing": 6, "minsurf": 6}
 SPARSE_XFAIL = {
-    "rocket": "sparse sqpkit ends MAX_ITER / SMALL_STEP on rocket, nh = 6: out of the first "
-              "iterations' elastic mode (least-squares multipliers), it stalls where the inertia "
-              "correction's shift, kept from a Hessian 1e7 times larger, makes the steps tiny",
     "glider": "sparse sqpkit ends SMALL_STEP / MAX_ITER on glider (IPOPT needs 458 "
               "iterations at nh = 50): it leaves the first QPs' elastic mode feasible but "
               "stalls with a penalty ~1e7 far from the optimum (-212 against -1287 at nh = 50)",
