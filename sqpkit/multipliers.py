@@ -162,7 +162,11 @@ def first_multipliers(g: np.ndarray, J: Any, dlo: np.ndarray, dup: np.ndarray) -
     K = sp.bmat([[sp.identity(free.size), A.T],
                  [A, -FIRST_MULTIPLIERS_REG * sp.identity(rows.size)]], format="csc")
     try:
-        sol = spla.splu(K).solve(np.concatenate([g[free], np.zeros(rows.size)]))
+        # (K is quasi-definite: diagonal pivots in any symmetric order are stable; SuperLU's
+        # default partial pivoting took 0.45 s on COPS steering at n = 4 006, this 0.03 s)
+        sol = spla.splu(K, permc_spec="COLAMD", diag_pivot_thresh=0.0,
+                        options={"SymmetricMode": True}).solve(
+            np.concatenate([g[free], np.zeros(rows.size)]))
     except RuntimeError:  # (singular)
         return lam
     y = sol[free.size:]
