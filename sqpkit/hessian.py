@@ -448,10 +448,14 @@ class BlockBFGS(_Restarts, HessianStrategy):
 
     Parameters
     ----------
-    blocks : int, sequence of index arrays, or None
+    blocks : int, sequence of index arrays, 'structure' or None
         A block size (consecutive variables), the blocks themselves (a partition of
-        ``range(n)``), or None: blocks from the problem's structure (see
-        :func:`structure_blocks`), decided when the solve starts.
+        ``range(n)``), 'structure': blocks from the constraint Jacobian's pattern (see
+        :func:`structure_blocks`), decided when the solve starts, or None (the default):
+        :data:`DEFAULT_BLOCK`, one variable per block, a diagonal BFGS (each variable's own
+        secant curvature, exact for a separable Lagrangian; measured better than the
+        Jacobian's blocks on the bench's problems whose Hessian is not given, see
+        :data:`DEFAULT_BLOCK`).
     damping : float
         Powell's threshold (as :class:`BFGS`).
     """
@@ -459,6 +463,16 @@ class BlockBFGS(_Restarts, HessianStrategy):
     def __init__(self, blocks: Any = None, damping: float = POWELL_DAMPING):
         if not 0.0 <= damping < 1.0:
             raise InvalidOptionError(f"damping must be in [0, 1); got {damping!r}.")
+        if blocks is None:
+            blocks = DEFAULT_BLOCK
+        if isinstance(blocks, str):
+            if blocks != "structure":
+                raise InvalidOptionError(
+                    f"blocks={blocks!r}: give a block size, the blocks, 'structure' or None.")
+            self._detect = True
+            blocks = None
+        else:
+            self._detect = False
         if blocks is not None and not isinstance(blocks, (int, np.integer)):
             blocks = [np.asarray(b, dtype=np.int64).reshape(-1) for b in blocks]
         elif isinstance(blocks, (int, np.integer)) and blocks < 1:
@@ -474,9 +488,9 @@ class BlockBFGS(_Restarts, HessianStrategy):
         self.detected: list[np.ndarray] | None = None
 
     def use_structure(self, J: Any, n: int) -> None:
-        """Blocks from the constraint Jacobian ``J`` (:func:`structure_blocks`) when none were
-        given."""
-        if self.blocks is None:
+        """Blocks from the constraint Jacobian ``J`` (:func:`structure_blocks`) when
+        ``blocks='structure'`` was asked for."""
+        if self._detect:
             self.detected = structure_blocks(J, n)
 
     # -- set-up -------------------------------------------------------------------------------
@@ -593,6 +607,15 @@ BLOCK_STEP_REL = 1.4901161193847656e-08
 
 #: Largest block :func:`structure_blocks` makes (ours: keeps a block's dense BFGS matrix small).
 BLOCK_MAX = 64
+#: The block size of ``BlockBFGS(blocks=None)``, the sparse path's ``hessian='bfgs'``: 1, a
+#: diagonal Powell-damped BFGS. Measured (sqpkit-bfgs, sparse path, default options) against
+#: the Jacobian's blocks (``blocks='structure'``, at most BLOCK_MAX = 64): CUTEst (bench study
+#: midsize) CVXQP2 SUCCESS in 39 iterations (was MAX_ITER 200), HAGER1 7 (31), DTOC3 2 (5),
+#: CVXQP1 38 in 1.5 s (31 in 15.8 s), CVXQP3 19 in 0.4 s (20 in 3.1 s); COPS at nh = 50
+#: robot 16 iterations (141), steering SUCCESS in 23 (MAX_ITER). A dense block learns one
+#: secant direction per step, b^2 entries in all; a diagonal learns each variable's curvature
+#: from every step (exact for a separable Lagrangian, as in these problems' objectives).
+DEFAULT_BLOCK = 1
 
 
 def structure_blocks(J: Any, n: int, block_max: int = BLOCK_MAX) -> list[np.ndarray]:
