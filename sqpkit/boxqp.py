@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from .kkt import _amax
+from .kkt import _amax, _amin
 from .lbfgs import CompactBFGS
 from .qp.subproblem import SubproblemResult
 
@@ -90,8 +90,9 @@ def solve_box_qp(B: CompactBFGS, g: np.ndarray, lo: np.ndarray, up: np.ndarray,
     """Minimise ``g^T d + 1/2 d^T B d`` over ``lo <= d <= up`` (``lo <= 0 <= up``), see the
     module docstring."""
     n = g.size
-    finite = np.isfinite(lo) | np.isfinite(up)
-    if not finite.any():  # unconstrained: the Newton step, O(kn), its residual measured
+    if _amax(lo, initial=-np.inf) == -np.inf and _amin(up, initial=np.inf) == np.inf:
+        # unconstrained (lo <= 0 <= up, every bound infinite): the Newton step, O(kn), its
+        # residual measured
         d = -B.solve(g)
         res = float(_amax(np.abs(g + B.matvec(d)), initial=0.0))
         return BoxQPResult(d, np.zeros(n), 1, res <= tol * float(_amax(np.abs(g), initial=0.0)),
@@ -124,6 +125,9 @@ def solve_box_qp(B: CompactBFGS, g: np.ndarray, lo: np.ndarray, up: np.ndarray,
             break
     z = np.where((d <= lo) | (d >= up), r, 0.0)
     return BoxQPResult(d, z, k, res <= target, res)
+
+
+_all, _isfinite = np.logical_and.reduce, np.isfinite
 
 
 class _Name:
@@ -169,9 +173,8 @@ class BoxQPSolver:
         dt = time.perf_counter() - t0
         name = self.primary.name
         q = float(g @ ans.d)
-        scale = max(1.0, float(_amax(np.abs(g), initial=0.0)))
-        if not (np.all(np.isfinite(ans.d)) and q <= 0.0 and
-                (ans.converged or ans.residual <= self.check_tol * scale)):
+        if not (_all(_isfinite(ans.d), axis=None) and q <= 0.0 and (ans.converged or (
+                ans.residual <= self.check_tol * max(1.0, float(_amax(np.abs(g), initial=0.0)))))):
             return SubproblemResult(False, time=dt, attempts=[
                 f"{name}: projected gradient {ans.residual:.1e} after {ans.iterations} "
                 "iterations"])

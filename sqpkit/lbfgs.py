@@ -158,12 +158,13 @@ def _inverse(A: np.ndarray) -> np.ndarray:
     lu, piv, info = _getrf(A)
     if info == 0:
         inv, info = _getri(lu, piv)
-        if info == 0 and np.isfinite(inv).all():
+        if info == 0 and _all(_isfinite(inv), axis=None):  # (without ndarray.all's wrapper)
             return inv
     return np.linalg.pinv(A)
 
 
 _getrf, _getri = lapack.dgetrf, lapack.dgetri
+_all, _isfinite = np.logical_and.reduce, np.isfinite
 
 _MASKS: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
