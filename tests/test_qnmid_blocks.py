@@ -46,3 +46,21 @@ def test_sparse_quasi_newton_default_solves_linearly_constrained_qps(name, size)
     assert sp.issparse(res.state.B)
     assert abs(res.fun - ref.fun) <= 1e-6 * max(1.0, abs(ref.fun))
     assert res.kkt.holds(1e-6, 1e-8)
+
+
+def test_the_diagonal_default_beats_the_jacobians_blocks_on_a_coupled_qp():
+    """CVXQP2 (n = 200; its objective couples variables that no linear row links): the
+    diagonal BFGS takes fewer than half the iterations of the Jacobian's blocks (measured: 39
+    against 136), and both reach the same value."""
+    p = cutest.build("CVXQP2", 200)
+    kw = p.scipy_kwargs(hess=False)
+    problem = sqpkit.Problem(kw["fun"], p.n, jac=kw["jac"], bounds=kw["bounds"],
+                             constraints=kw["constraints"])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        diag = sqpkit.SQP(sparse=True).solve(problem, kw["x0"])
+        blocks = sqpkit.SQP(sparse=True, hessian=BlockBFGS(blocks="structure")).solve(
+            problem, kw["x0"])
+    assert diag.status is sqpkit.Status.SUCCESS and blocks.status is sqpkit.Status.SUCCESS
+    assert 2 * diag.nit < blocks.nit
+    assert diag.fun == pytest.approx(blocks.fun, rel=1e-8)
