@@ -6,7 +6,7 @@ Peers, set up as their experts would (tolerances stated in the result file):
 
 * sqpkit: ``SQP(hessian=Exact(correction='inertia'), sparse=True)`` on the public
   ``sqpkit.Problem`` (sparse exact Jacobian and Hessians from :mod:`sqpkit.testing.cops`; the
-  sparse path's default QP backend),
+  sparse path's default QP backend, PIQP when installed; ``sqpkit-clarabel``: Clarabel),
   ``tol`` 1e-6 (its default) and ``constraint_tol`` 1e-8;
 * IPOPT (exact Hessian, MUMPS, through CasADi), ``tol`` 1e-8;
 * CasADi's ``blocksqp`` (exact Hessian, ``schur=False``: the wheel has no HSL ``ma27`` for its
@@ -50,8 +50,9 @@ from . import study
 
 ROOT = study.REPO_ROOT
 
-#: Peers; ``sqpkit-piqp`` is sqpkit on its sparse path with PIQP (structure reuse) as QP backend.
-PEERS = ("ipopt", "blocksqp", "fatrop", "trust-constr", "slsqp", "sqpkit", "sqpkit-piqp")
+#: Peers; ``sqpkit`` takes the sparse path's default QP backend (PIQP when installed, with its
+#: structure reuse), ``sqpkit-clarabel`` Clarabel (the default without the ``piqp`` extra).
+PEERS = ("ipopt", "blocksqp", "fatrop", "trust-constr", "slsqp", "sqpkit", "sqpkit-clarabel")
 
 #: Mesh sizes per problem and scale (``nh``, or ``nx = ny`` on the grids; ``dmpc`` is Np).
 SCALES: dict[str, dict[str, list[int]]] = {
@@ -301,9 +302,9 @@ def worker(spec: dict[str, Any]) -> dict[str, Any]:
     elif peer in ("trust-constr", "slsqp"):
         out = _scipy_solve(p, "trust-constr" if peer == "trust-constr" else "SLSQP",
                            spec["max_iter"])
-    elif peer in ("sqpkit", "sqpkit-piqp"):
+    elif peer in ("sqpkit", "sqpkit-clarabel"):
         out = _sqpkit_solve(p, spec["max_iter"], spec["max_time"],
-                            "piqp" if peer == "sqpkit-piqp" else None)
+                            "clarabel" if peer == "sqpkit-clarabel" else None)
     else:
         raise ValueError(f"unknown peer {peer!r}; choose from {PEERS}")
     hwm = _status_kb("VmHWM")
@@ -323,7 +324,7 @@ def _run(spec: dict[str, Any], timeout: float) -> dict[str, Any]:
 def _applies(peer: str, name: str, n: int, args: argparse.Namespace) -> Optional[str]:
     """None if ``peer`` runs on this instance, else why not."""
     limits = {"slsqp": args.slsqp_max_n, "sqpkit": args.sqpkit_max_n,
-              "sqpkit-piqp": args.sqpkit_max_n,
+              "sqpkit-clarabel": args.sqpkit_max_n,
               "trust-constr": args.trust_max_n, "blocksqp": args.blocksqp_max_n}
     if peer in limits and n > limits[peer]:
         return f"n > {limits[peer]}"
