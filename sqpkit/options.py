@@ -99,8 +99,9 @@ class SQPOptions:
         infinite; default :data:`INFINITE_BOUND` (1e19, as IPOPT).
     sparse : bool or 'auto'
         The sparse path: Jacobians and Hessians kept as scipy.sparse matrices end to end, the
-        QP solved by a sparse backend (default ``'clarabel'``), quasi-Newton as the partitioned
-        :class:`~sqpkit.BlockBFGS`; no n x n array. ``'auto'`` (default) takes it when
+        QP solved by a sparse backend (default ``'piqp'`` when installed, else ``'clarabel'``),
+        quasi-Newton as :class:`~sqpkit.BlockBFGS` (diagonal unless blocks are given); no
+        n x n array. ``'auto'`` (default) takes it when
         ``n >= SPARSE_AUTO_MIN_N`` (500) and the problem states its sparsity (a derivative
         returns a scipy.sparse matrix, a ``LinearConstraint`` has a sparse ``A``, or a
         ``NonlinearConstraint`` has a ``finite_diff_jac_sparsity``), unless the chosen
