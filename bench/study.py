@@ -37,7 +37,7 @@ import time
 from pathlib import Path
 from typing import Any, Callable, Iterable, Optional, Sequence
 
-from .environment import REPO_ROOT, describe, load_average
+from .environment import REPO_ROOT, describe, git_revision, load_average
 
 __all__ = ["STUDIES", "available", "run_study", "parser", "interleaved", "median", "p95",
            "worker_main", "run_worker",
@@ -106,11 +106,14 @@ def check_rounds(ap: argparse.ArgumentParser, args: argparse.Namespace) -> None:
 
 # ---------------------------------------------------------------------- measuring
 class Clock:
-    """Wall time and load averages of a study, from construction to :meth:`stop`."""
+    """Wall time and load averages of a study, from construction to :meth:`stop`, and the
+    repository's state when it started (the code the study ran, even if the checkout moves on
+    while it runs)."""
 
     def __init__(self) -> None:
         self.t0 = time.perf_counter()
         self.load_start = load_average()
+        self.git = git_revision()
         self.load_end: Optional[list[float]] = None
         self.wall = 0.0
 
@@ -197,7 +200,8 @@ def header(title: str, name: str, argv: Sequence[str], clock: Clock,
            notes: Sequence[str] = ()) -> list[str]:
     """The first lines of every study's result file: title, command, machine and versions."""
     env = describe()
-    mach, vers, git = env["machine"], env["packages"], env["git"] or {}
+    mach, vers = env["machine"], env["packages"]
+    git = getattr(clock, "git", None) or env["git"] or {}  # (the state at the study's start)
     shown = ("sqpkit", "numpy", "scipy", "daqp", "osqp", "casadi", "threadpoolctl")
     pools = env["threads"].get("threadpools")
     pinned = ("threadpoolctl: " + ", ".join(f"{p['internal_api']} {p['num_threads']}"

@@ -438,3 +438,14 @@ def test_without_casadi_the_peers_are_said_to_be_absent():
     note, families = r.stdout.strip().splitlines()
     assert "CasADi is not installed" in note and "no comparison with them" in note
     assert "ipopt" not in families and "sqpmethod" not in families
+
+
+def test_a_study_header_names_the_commit_it_started_at():
+    """The commit in a result file is the one the study started from (a long study whose
+    checkout moves on while it runs still names the code it ran)."""
+    from bench import study
+
+    clock = study.Clock()
+    clock.git = {"commit": "0123456789abcdef" * 2 + "01234567", "dirty": False, "changed": []}
+    lines = study.header("t", "x", [], clock.stop())
+    assert "* **Commit:** `0123456789ab`" in lines
