@@ -550,13 +550,20 @@ class Cholmod:
     def available() -> bool:
         return _cholmod is not None
 
-    def _entry(self, M: sp.csc_matrix, perm: np.ndarray | None = None) -> tuple[Any, ...]:
+    def _cached(self, M: sp.csc_matrix) -> tuple[Any, ...] | None:
+        """The cache's entry of ``M``'s pattern (moved to the front), None when it has none."""
         for k, e in enumerate(self._cache):
             if e[0] == M.shape and np.array_equal(e[1], M.indptr) \
                     and np.array_equal(e[2], M.indices):
                 if k:  # (most recent first)
                     self._cache.insert(0, self._cache.pop(k))
                 return e
+        return None
+
+    def _entry(self, M: sp.csc_matrix, perm: np.ndarray | None = None) -> tuple[Any, ...]:
+        e = self._cached(M)
+        if e is not None:
+            return e
         col = np.repeat(np.arange(M.shape[1], dtype=np.int64), np.diff(M.indptr))
         low = M.indices >= col
         A = _cvx_spmatrix(_cvx_matrix(M.data[low]), _cvx_matrix(M.indices[low].astype(np.int64)),
@@ -589,13 +596,8 @@ class Cholmod:
         return F
 
     def _entry_with(self, M: sp.csc_matrix, perm: Any) -> tuple[Any, ...]:
-        for k, e in enumerate(self._cache):
-            if e[0] == M.shape and np.array_equal(e[1], M.indptr) \
-                    and np.array_equal(e[2], M.indices):
-                if k:  # (most recent first)
-                    self._cache.insert(0, self._cache.pop(k))
-                return e
-        return self._entry(M, perm())
+        e = self._cached(M)
+        return e if e is not None else self._entry(M, perm())
 
     def positive_definite_on(self, pat: Any, data: np.ndarray, scale: float,
                              tol: float = PIVOT_TOL) -> bool:

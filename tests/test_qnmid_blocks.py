@@ -30,12 +30,17 @@ def test_default_blocks_are_single_variables_and_structure_is_on_request():
         BlockBFGS(blocks="stages")
 
 
-@pytest.mark.parametrize("name,size", [("CVXQP2", 100), ("HAGER1", 100)])
-def test_sparse_quasi_newton_default_solves_linearly_constrained_qps(name, size):
+def _gradient_only(name: str, size: int) -> tuple:
+    """The CUTEst problem ``name`` at ``size`` without its Hessians, with its kwargs."""
     p = cutest.build(name, size)
     kw = p.scipy_kwargs(hess=False)
-    problem = sqpkit.Problem(kw["fun"], p.n, jac=kw["jac"], bounds=kw["bounds"],
-                             constraints=kw["constraints"])
+    return p, kw, sqpkit.Problem(kw["fun"], p.n, jac=kw["jac"], bounds=kw["bounds"],
+                                 constraints=kw["constraints"])
+
+
+@pytest.mark.parametrize("name,size", [("CVXQP2", 100), ("HAGER1", 100)])
+def test_sparse_quasi_newton_default_solves_linearly_constrained_qps(name, size):
+    p, kw, problem = _gradient_only(name, size)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         res = sqpkit.SQP(sparse=True).solve(problem, kw["x0"])
@@ -52,10 +57,7 @@ def test_the_diagonal_default_beats_the_jacobians_blocks_on_a_coupled_qp():
     """CVXQP2 (n = 200; its objective couples variables that no linear row links): the
     diagonal BFGS takes fewer than half the iterations of the Jacobian's blocks (measured: 39
     against 136), and both reach the same value."""
-    p = cutest.build("CVXQP2", 200)
-    kw = p.scipy_kwargs(hess=False)
-    problem = sqpkit.Problem(kw["fun"], p.n, jac=kw["jac"], bounds=kw["bounds"],
-                             constraints=kw["constraints"])
+    _, kw, problem = _gradient_only("CVXQP2", 200)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         diag = sqpkit.SQP(sparse=True).solve(problem, kw["x0"])

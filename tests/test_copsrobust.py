@@ -1,8 +1,17 @@
-"""The hanging chain on the sparse path at fine meshes: Newton steps (no shift) once the
-inertia correction of an equality-only problem may augment as much as the reduced Hessian needs
-and tells its small pivots from zero (sqpkit.hessian.EQUALITY_RHO_MAX, EQUALITY_PIVOT_TOL)."""
+"""COPS 3.0 on the sparse path, two problems the first version did not solve.
+
+* The hanging chain at fine meshes: Newton steps (no shift) once the inertia correction of an
+  equality-only problem may augment as much as the reduced Hessian needs and tells its small
+  pivots from zero (sqpkit.hessian.EQUALITY_RHO_MAX, EQUALITY_PIVOT_TOL).
+* The Goddard rocket (COPS 3.0 section 10): out of the elastic trap of its first iterations
+  (least-squares multipliers for the penalty, the elastic trigger and the Hessian after an
+  elastic step; the inertia correction's shift remembered relative to the Hessian's scale) to
+  IPOPT's optimum.
+"""
 
 from __future__ import annotations
+
+import warnings
 
 import numpy as np
 import pytest
@@ -64,3 +73,18 @@ def test_the_pivot_tolerance_decides_positive_definiteness():
     assert loose.toarray()[1, 1] == 1e-13
     strict = sparse.InertiaCorrection()(M)
     assert strict is not None and strict.toarray()[1, 1] > 1e-13
+
+
+@pytest.mark.parametrize("nh,qp", [(20, None), (50, None), (50, "clarabel")])
+def test_rocket_reaches_ipopts_value(nh, qp):
+    p = cops.build("rocket", nh)
+    f_ip = _ipopt(p)
+    solver = sqpkit.SQP(qp_solver=qp, hessian=sqpkit.Exact(correction="inertia"), sparse=True)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        res = solver.solve(p.sqpkit_problem(), np.array(p.x0))
+    assert res.status == sqpkit.Status.SUCCESS
+    # (the issue's target, 1e-6 relative; measured: 1.2e-7 with PIQP, the sparse default, 1.1e-10
+    # with Clarabel)
+    assert res.fun == pytest.approx(f_ip, rel=1e-6)
+    assert p.violation(res.x) <= 1e-8
