@@ -254,7 +254,7 @@ def _equality_only(ev: Evaluator) -> bool:
     """Whether every row of the problem is an equality and no variable has a finite bound:
     then every QP of the sparse path is equality-only and is solved through its KKT matrix
     (:class:`sqpkit.qp.kkt_.EqualityKKT`), which the size of the augmentation does not harm."""
-    return bool(np.all(ev.cl == ev.cu)) and not np.isfinite(ev.lb).any() \
+    return ev.cl.size > 0 and bool(np.all(ev.cl == ev.cu)) and not np.isfinite(ev.lb).any() \
         and not np.isfinite(ev.ub).any()
 
 
@@ -478,12 +478,12 @@ class BlockBFGS(_Restarts, HessianStrategy):
     ----------
     blocks : int, sequence of index arrays, 'structure' or None
         A block size (consecutive variables), the blocks themselves (a partition of
-        ``range(n)``), 'structure': blocks from the constraint Jacobian's pattern (see
-        :func:`structure_blocks`), decided when the solve starts, or None (the default):
-        :data:`DEFAULT_BLOCK`, one variable per block, a diagonal BFGS (each variable's own
-        secant curvature, exact for a separable Lagrangian; measured better than the
-        Jacobian's blocks on the bench's problems whose Hessian is not given, see
-        :data:`DEFAULT_BLOCK`).
+        ``range(n)``), or 'structure' / None (the default): blocks from the constraint
+        Jacobian's pattern (see :func:`structure_blocks`), decided when the solve starts. The
+        sparse path's ``hessian='bfgs'`` is ``BlockBFGS(DEFAULT_BLOCK)``, one variable per
+        block, a diagonal BFGS (each variable's own secant curvature, exact for a separable
+        Lagrangian; measured better than the Jacobian's blocks on the bench's problems whose
+        Hessian is not given, see :data:`DEFAULT_BLOCK`).
     damping : float
         Powell's threshold (as :class:`BFGS`).
     """
@@ -491,16 +491,12 @@ class BlockBFGS(_Restarts, HessianStrategy):
     def __init__(self, blocks: Any = None, damping: float = POWELL_DAMPING):
         if not 0.0 <= damping < 1.0:
             raise InvalidOptionError(f"damping must be in [0, 1); got {damping!r}.")
-        if blocks is None:
-            blocks = DEFAULT_BLOCK
         if isinstance(blocks, str):
             if blocks != "structure":
                 raise InvalidOptionError(
                     f"blocks={blocks!r}: give a block size, the blocks, 'structure' or None.")
-            self._detect = True
             blocks = None
-        else:
-            self._detect = False
+        self._detect = blocks is None  # (None and 'structure': the Jacobian's blocks)
         if blocks is not None and not isinstance(blocks, (int, np.integer)):
             blocks = [np.asarray(b, dtype=np.int64).reshape(-1) for b in blocks]
         elif isinstance(blocks, (int, np.integer)) and blocks < 1:
@@ -516,8 +512,8 @@ class BlockBFGS(_Restarts, HessianStrategy):
         self.detected: list[np.ndarray] | None = None
 
     def use_structure(self, J: Any, n: int) -> None:
-        """Blocks from the constraint Jacobian ``J`` (:func:`structure_blocks`) when
-        ``blocks='structure'`` was asked for."""
+        """Blocks from the constraint Jacobian ``J`` (:func:`structure_blocks`) when none were
+        given (``blocks=None`` or ``'structure'``)."""
         if self._detect:
             self.detected = structure_blocks(J, n)
 
@@ -635,7 +631,7 @@ BLOCK_STEP_REL = 1.4901161193847656e-08
 
 #: Largest block :func:`structure_blocks` makes (ours: keeps a block's dense BFGS matrix small).
 BLOCK_MAX = 64
-#: The block size of ``BlockBFGS(blocks=None)``, the sparse path's ``hessian='bfgs'``: 1, a
+#: The block size of the sparse path's ``hessian='bfgs'`` (``BlockBFGS(DEFAULT_BLOCK)``): 1, a
 #: diagonal Powell-damped BFGS. Measured (sqpkit-bfgs, sparse path, default options) against
 #: the Jacobian's blocks (``blocks='structure'``, at most BLOCK_MAX = 64): CUTEst (bench study
 #: midsize) CVXQP2 SUCCESS in 39 iterations (was MAX_ITER 200), HAGER1 7 (31), DTOC3 2 (5),
@@ -676,7 +672,7 @@ def make_hessian(spec: Any, sparse: bool = False) -> HessianStrategy:
                 "'exact', 'bfgs' (partitioned: sqpkit.BlockBFGS) or a sqpkit.BlockBFGS(...).")
         return copy.deepcopy(spec)
     if spec in ("bfgs", None):
-        return BlockBFGS() if sparse else BFGS()
+        return BlockBFGS(DEFAULT_BLOCK) if sparse else BFGS()
     if spec == "sr1":
         if sparse:
             raise InvalidOptionError(

@@ -195,7 +195,8 @@ def least_qp_multipliers(r: np.ndarray, J: Any, d: np.ndarray, dlo: np.ndarray,
     ``x_j >= a``, as the COPS models state their boundary conditions), a QP backend may return
     any of infinitely many multipliers (an interior-point one, the centre of an unbounded face:
     as large as its tolerance lets them be); these are about the smallest. One sparse
-    factorisation of ``[[I, A^T], [A, -eps I]]``; NaN entries when it is singular."""
+    factorisation of ``[[I, A^T], [A, -eps I]]``; NaN entries when it is singular or when no row is
+    active (the caller then keeps the QP's multipliers)."""
     import scipy.sparse.linalg as spla
 
     m = J.shape[0]
@@ -210,8 +211,8 @@ def least_qp_multipliers(r: np.ndarray, J: Any, d: np.ndarray, dlo: np.ndarray,
     active = near_lo | near_up | (dlo == dup)
     rows = np.flatnonzero(active[n:])
     bounds = np.flatnonzero(active[:n])
-    lam = np.zeros(m)
-    if rows.size == 0:
+    lam = np.full(m, np.nan)
+    if rows.size == 0:  # (no active row: large QP multipliers, an active set that misses them)
         return lam
     E = sp.csr_matrix((np.ones(bounds.size), (np.arange(bounds.size), bounds)),
                       shape=(bounds.size, n))
@@ -219,10 +220,11 @@ def least_qp_multipliers(r: np.ndarray, J: Any, d: np.ndarray, dlo: np.ndarray,
     k = A.shape[0]
     K = sp.bmat([[sp.identity(n), A.T], [A, -FIRST_MULTIPLIERS_REG * sp.identity(k)]],
                 format="csc")
-    try:
-        sol = spla.splu(K).solve(np.concatenate([r, np.zeros(k)]))
+    try:  # (quasi-definite: diagonal pivots, as first_multipliers)
+        sol = spla.splu(K, permc_spec="COLAMD", diag_pivot_thresh=0.0,
+                        options={"SymmetricMode": True}).solve(np.concatenate([r, np.zeros(k)]))
     except RuntimeError:  # (singular)
-        lam[:] = np.nan
         return lam
+    lam[:] = 0.0
     lam[rows] = sol[n:n + rows.size]
     return lam

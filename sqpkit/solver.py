@@ -251,7 +251,8 @@ class _Solve:
             if (status := term.before_iteration(s)) is not None:
                 return status
             # 2. the QP's Hessian
-            B = hessian.matrix(ev, it, stepper.hessian_multipliers(s))
+            lam = stepper.hessian_multipliers(s) if hessian.exact else s.lam
+            B = hessian.matrix(ev, it, lam)
             if B is None:
                 return term.no_hessian(s)
             # 3. QP subproblem (fallbacks, elastic mode)

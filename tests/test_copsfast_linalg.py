@@ -169,6 +169,7 @@ def test_a_failed_augmentation_is_retried_from_its_largest_rho_with_the_same_mat
 
 
 def test_piqp_retries_a_max_iter_solve_with_refinement_unless_the_options_set_it():
+    pytest.importorskip("piqp")
     from sqpkit.qp.piqp_ import PiqpBackend
 
     qp = _equality_qp(30, 10, 1)

@@ -10,13 +10,14 @@ import pytest
 import scipy.sparse as sp
 
 import sqpkit
-from sqpkit.hessian import DEFAULT_BLOCK, BlockBFGS, structure_blocks
+from sqpkit.hessian import DEFAULT_BLOCK, BlockBFGS, make_hessian, structure_blocks
 from sqpkit.testing import cutest
 
 
 def test_default_blocks_are_single_variables_and_structure_is_on_request():
     J = sp.csr_matrix(np.array([[1.0, 1, 0, 0, 0], [0, 0, 0, 1, 1]]))
-    default = BlockBFGS()
+    default = make_hessian("bfgs", sparse=True)  # (the sparse path's quasi-Newton default)
+    assert isinstance(default, BlockBFGS)
     default.use_structure(J, 5)
     default.initialize(5)
     assert DEFAULT_BLOCK == 1
@@ -26,6 +27,9 @@ def test_default_blocks_are_single_variables_and_structure_is_on_request():
     detected.initialize(5)
     assert sorted(map(tuple, detected.detected)) == sorted(map(tuple, structure_blocks(J, 5)))
     assert sorted(idx.shape[1] for idx, _ in detected._groups) == [1, 2]
+    plain = BlockBFGS()  # (a BlockBFGS of the user's: the Jacobian's blocks, as before)
+    plain.use_structure(J, 5)
+    assert sorted(map(tuple, plain.detected)) == sorted(map(tuple, detected.detected))
     with pytest.raises(sqpkit.InvalidOptionError, match="structure"):
         BlockBFGS(blocks="stages")
 
