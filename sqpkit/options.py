@@ -100,7 +100,7 @@ class SQPOptions:
     sparse : bool or 'auto'
         The sparse path: Jacobians and Hessians kept as scipy.sparse matrices end to end, the
         QP solved by a sparse backend (default ``'piqp'`` when installed, else ``'clarabel'``),
-        quasi-Newton as :class:`~sqpkit.BlockBFGS` (diagonal unless blocks are given); no
+        quasi-Newton as a diagonal :class:`~sqpkit.BlockBFGS` (``BlockBFGS(1)``); no
         n x n array. ``'auto'`` (default) takes it when
         ``n >= SPARSE_AUTO_MIN_N`` (500) and the problem states its sparsity (a derivative
         returns a scipy.sparse matrix, a ``LinearConstraint`` has a sparse ``A``, or a
