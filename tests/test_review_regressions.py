@@ -169,3 +169,24 @@ def test_scaled_violation_of_rows_and_bounds():
                             np.array([-3.0]), np.array([-4.0]), np.array([np.inf])) == (0.0, 0.0)
     assert scaled_violation(np.zeros(0), np.zeros(0), np.zeros(0), np.array([-6.0]),
                             np.array([-2.0]), np.array([np.inf])) == (4.0, 2.0)
+
+
+@pytest.mark.parametrize("name", ["hs012", "hs031", "hs033", "hs061", "hs063", "hs064"])
+def test_a_block_bfgs_on_the_dense_path_solves_instead_of_raising(name):
+    """A user's BlockBFGS (a sparse matrix) on the dense path: its elastic QP used to raise
+    ValueError while building its dense matrix (these six problems take an elastic step)."""
+    import warnings
+
+    from sqpkit.testing.catalogue import get
+
+    import sqpkit.testing.hs  # noqa: F401  (registers the HS problems)
+
+    p = get(name)
+    kw = p.scipy_kwargs()
+    prob = sqpkit.Problem(kw["fun"], p.n, jac=kw.get("jac"), bounds=kw.get("bounds"),
+                          constraints=kw.get("constraints", []))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        res = sqpkit.SQP(hessian=sqpkit.BlockBFGS(), sparse=False).solve(prob, kw["x0"])
+    assert res.status is sqpkit.Status.SUCCESS
+    assert res.fun == pytest.approx(p.f_star, rel=1e-8, abs=1e-8)

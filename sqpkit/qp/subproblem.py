@@ -241,7 +241,8 @@ class QPSubproblemSolver:
                 np.hstack([qp.C[iu], -E[iu]]),
             ])
             P = np.zeros((n + m, n + m))
-            P[:n, :n] = qp.P
+            # (a sparse matrix with dense rows: a BlockBFGS of the user's on the dense path)
+            P[:n, :n] = qp.P.toarray() if sp.issparse(qp.P) else qp.P
             P[n:, n:] = reg * np.eye(m)
         l_el = np.concatenate([qp.l[il], np.full(iu.size, -np.inf)])
         u_el = np.concatenate([np.full(il.size, np.inf), qp.u[iu]])
