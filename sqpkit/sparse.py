@@ -277,7 +277,8 @@ class InertiaCorrection:
         # (H + rho A^T A is positive definite for every rho above one that makes it so, A^T A
         # being positive semidefinite: when the schedule's last try failed at the previous
         # iterate it goes first, and when it fails again so would every smaller rho: the same
-        # matrix as trying them in order, without their factorisations)
+        # matrix as trying them in order, without their factorisations; when it passes, the
+        # smaller ones are tried in order as before, one factorisation more than before)
         known = -1  # (a try known to pass)
         if self._schedule_failed and len(schedule) > 1:
             ratio, rho = schedule[-1]
@@ -527,7 +528,8 @@ except ImportError:  # pragma: no cover - the SuperLU test below serves
 
 
 #: Sparsity patterns whose symbolic factorisation a :class:`Cholmod` keeps (the inertia
-#: correction meets three per iteration: ``H``, ``H + rho A^T A``, that plus ``delta I``).
+#: correction's matrices share one kept pattern; the equality-only QP's KKT matrices and a
+#: pattern grown by new active rows take the others).
 CHOLMOD_PATTERNS = 4
 
 
@@ -610,22 +612,14 @@ class Cholmod:
             M = sp.csc_matrix((data, pat.indices, pat.indptr), shape=pat.shape)
             e = self._entry(M)
             self._cache[0] = e = (*e[:6], pat)
-        F = self._numeric(e, data)
-        if F is None:
-            return False
-        piv = np.asarray(_cholmod.diag(F)).ravel() ** 2
-        return bool(np.all(piv > max(tol * scale, PIVOT_ABS)))
+        return _pivots_above(self._numeric(e, data), scale, tol)
 
     def positive_definite(self, M: sp.csc_matrix, scale: float, tol: float = PIVOT_TOL) -> bool:
         """Whether ``M`` is positive definite with every pivot ``L_kk^2`` above
         ``max(tol * scale, PIVOT_ABS)`` (the test of :func:`_positive_definite`)."""
         if M.shape[0] == 0:
             return True
-        F = self.factor(M)
-        if F is None:
-            return False
-        piv = np.asarray(_cholmod.diag(F)).ravel() ** 2
-        return bool(np.all(piv > max(tol * scale, PIVOT_ABS)))
+        return _pivots_above(self.factor(M), scale, tol)
 
     @staticmethod
     def solve(F: Any, b: np.ndarray, sys: int = 0) -> np.ndarray:
@@ -689,10 +683,18 @@ class _cholmod_mode:
 _MISSING = object()
 
 
-def _positive_definite(M: sp.csc_matrix, scale: float, chol: Cholmod | None = None,
-                       tol: float = PIVOT_TOL) -> bool:
+def _pivots_above(F: Any, scale: float, tol: float) -> bool:
+    """Whether the CHOLMOD Cholesky factor ``F`` (None: the factorisation stopped at a pivot)
+    has every pivot ``L_kk^2`` above ``max(tol * scale, PIVOT_ABS)``."""
+    if F is None:
+        return False
+    piv = np.asarray(_cholmod.diag(F)).ravel() ** 2
+    return bool(np.all(piv > max(tol * scale, PIVOT_ABS)))
+
+
+def _positive_definite(M: sp.csc_matrix, scale: float, tol: float = PIVOT_TOL) -> bool:
     """Whether the symmetric ``M`` is positive definite: CHOLMOD's sparse Cholesky when CVXOPT
-    is installed (``chol``, which keeps the symbolic analyses, or a new one), else an LU
+    is installed, else an LU
     factorisation with diagonal pivoting (SuperLU's symmetric mode), which is an LDL^T one
     whose pivots give the inertia."""
     n = M.shape[0]
@@ -701,7 +703,7 @@ def _positive_definite(M: sp.csc_matrix, scale: float, chol: Cholmod | None = No
     if _cholmod is not None:
         if not M.has_sorted_indices:
             M = M.sorted_indices()
-        return (chol or Cholmod()).positive_definite(M, scale, tol)
+        return Cholmod().positive_definite(M, scale, tol)
     try:
         lu = spla.splu(M, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
                        options={"SymmetricMode": True})
