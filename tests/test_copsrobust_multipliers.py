@@ -56,6 +56,7 @@ def test_the_rocket_first_step_penalty_comes_from_the_least_multipliers():
     qp_max, lam_max = seen[0]
     assert qp_max > step_mod.LEAST_CHECK  # (Clarabel: 2.4e4)
     assert lam_max < qp_max  # (the least-squares multipliers: 2.0e4)
+    assert lam_max > 1.0  # (a real bound, not a collapse to zero: the penalty stays exact)
 
 
 def test_after_an_elastic_step_the_hessian_takes_least_squares_multipliers():
